@@ -1,0 +1,1 @@
+"""Subcommands of the ``structctl`` CLI; each module exposes ``add_parser`` and ``run``."""
