@@ -1,0 +1,223 @@
+"""Modal analysis: the generalized symmetric eigenproblem ``K phi = w^2 M phi``.
+
+Meirovitch (1990) sec. 4.6-4.8. Dense models use LAPACK (``scipy.linalg.eigh``
+with ``subset_by_index``); large sparse models use ARPACK shift-invert
+(``scipy.sparse.linalg.eigsh``) about a small negative shift so that free-free
+(rigid-body, w = 0) modes are found too.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+
+from .errors import ConfigError, ModelError
+from .structure import StructuralModel
+
+__all__ = ["ModalBasis", "modal_analysis", "participation_factors", "truncate", "normalize_shapes"]
+
+#: "auto" uses the sparse solver when n > _AUTO_SPARSE_N and n_modes < n / 4
+_AUTO_SPARSE_N = 400
+#: frequencies below this fraction of the largest computed one count as rigid-body (w = 0)
+_RIGID_RTOL = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class ModalBasis:
+    """Retained natural modes of a structure.
+
+    Attributes
+    ----------
+    frequencies_rad_s : (r,) ndarray
+        Undamped natural frequencies, ascending, >= 0.
+    shapes : (n, r) ndarray
+        Mass-normalized mode shapes, ``Phi^T M Phi = I``; each column's
+        largest-magnitude component is positive.
+    damping_ratios : (r,) ndarray
+        ``diag(Phi^T C Phi) / (2 w)``. For rigid-body modes (w = 0) the ratio is 0 if
+        the modal damping is 0, else ``inf``.
+    modal_damping : (r, r) ndarray
+        Full ``Phi^T C Phi``; non-zero off-diagonals reveal non-proportional damping.
+    """
+
+    frequencies_rad_s: np.ndarray
+    shapes: np.ndarray
+    damping_ratios: np.ndarray
+    modal_damping: np.ndarray
+
+    @property
+    def frequencies_hz(self) -> np.ndarray:
+        """(r,) natural frequencies in Hz."""
+        return self.frequencies_rad_s / (2.0 * np.pi)
+
+    @property
+    def n_modes(self) -> int:
+        """Number of retained modes ``r``."""
+        return int(self.frequencies_rad_s.shape[0])
+
+    @property
+    def is_proportionally_damped(self) -> bool:
+        """True if ``Phi^T C Phi`` is diagonal (relative tolerance 1e-8)."""
+        off = self.modal_damping - np.diag(np.diag(self.modal_damping))
+        scale = max(float(np.max(np.abs(self.modal_damping))), np.finfo(float).tiny)
+        return float(np.max(np.abs(off))) <= 1e-8 * scale
+
+
+def normalize_shapes(shapes: np.ndarray, mass) -> np.ndarray:
+    """Mass-normalize columns and apply the sign convention.
+
+    Parameters
+    ----------
+    shapes : (n, r) ndarray
+    mass : (n, n) ndarray or sparse matrix
+
+    Returns
+    -------
+    (n, r) ndarray
+        Columns scaled so ``phi^T M phi = 1`` and the first component whose magnitude is
+        within 1e-8 (relative) of the column's largest magnitude is positive.
+    """
+    phi = np.array(shapes, dtype=np.float64)
+    m_phi = mass @ phi
+    norms = np.sqrt(np.einsum("ij,ij->j", phi, np.asarray(m_phi)))
+    phi /= norms
+    mag = np.abs(phi)
+    big = mag >= (1.0 - 1e-8) * mag.max(axis=0, keepdims=True)
+    idx = np.argmax(big, axis=0)
+    signs = np.sign(phi[idx, np.arange(phi.shape[1])])
+    signs[signs == 0] = 1.0
+    return phi * signs
+
+
+def _frequencies(eigvals: np.ndarray) -> np.ndarray:
+    lam = np.asarray(eigvals, dtype=np.float64)
+    scale = max(float(np.max(np.abs(lam))), np.finfo(float).tiny)
+    if np.any(lam < -1e-8 * scale):
+        raise ModelError(f"stiffness matrix: eigenproblem gave negative eigenvalue {lam.min():.3e} "
+                         "(expected positive semi-definite K)")
+    return np.sqrt(np.clip(lam, 0.0, None))
+
+
+def _dense_eig(model: StructuralModel, r: int) -> tuple[np.ndarray, np.ndarray]:
+    m, _, k = model.dense()
+    lam, phi = scipy.linalg.eigh(k, m, subset_by_index=[0, r - 1], check_finite=False)
+    return lam, phi
+
+
+def _sparse_shift(model: StructuralModel) -> float:
+    """Small negative shift: -1e-12 * max(diag K / diag M) (a crude lambda_max)."""
+    kd = np.asarray(model.stiffness.diagonal(), dtype=np.float64)
+    md = np.asarray(model.mass.diagonal(), dtype=np.float64)
+    lam_scale = float(np.max(np.abs(kd) / md))
+    return -1e-12 * lam_scale if lam_scale > 0.0 else -1.0
+
+
+def _sparse_eig(model: StructuralModel, r: int) -> tuple[np.ndarray, np.ndarray]:
+    k = scipy.sparse.csc_matrix(model.stiffness)
+    m = scipy.sparse.csc_matrix(model.mass)
+    n = model.n_dof
+    sigma = _sparse_shift(model)
+    ncv = min(n, max(2 * r + 1, r + 20))
+    v0 = np.ones(n) / np.sqrt(n)  # deterministic start vector
+    try:
+        lam, phi = scipy.sparse.linalg.eigsh(k, k=r, M=m, sigma=sigma, which="LM", ncv=ncv, v0=v0, tol=0.0)
+    except (scipy.sparse.linalg.ArpackNoConvergence, RuntimeError) as exc:  # pragma: no cover
+        raise ModelError(f"modal analysis: sparse eigensolver failed for {r} modes of {n} DOF: {exc}") from exc
+    order = np.argsort(lam)
+    return lam[order], phi[:, order]
+
+
+def modal_analysis(model: StructuralModel, *, n_modes: int | None = None, method: str = "auto") -> ModalBasis:
+    """Lowest ``n_modes`` natural modes of ``model``.
+
+    Parameters
+    ----------
+    model : StructuralModel
+        n DOFs.
+    n_modes : int, optional
+        Number of modes ``r`` (1 <= r <= n); all ``n`` if omitted.
+    method : {"auto", "dense", "sparse"}
+        ``"auto"`` uses the sparse shift-invert solver when ``n > 400`` and ``r < n/4``.
+        ``"sparse"`` requires ``r < n`` (ARPACK restriction).
+
+    Returns
+    -------
+    ModalBasis
+        ``frequencies_rad_s`` (r,), ``shapes`` (n, r) with ``Phi^T M Phi = I``.
+
+    Raises
+    ------
+    ConfigError
+        For an invalid ``n_modes`` or ``method``.
+    """
+    n = model.n_dof
+    r = n if n_modes is None else n_modes
+    if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or not 1 <= r <= n:
+        raise ConfigError("n_modes", f"expected an integer in 1..{n} (number of DOFs), got {n_modes!r}",
+                          source="argument")
+    r = int(r)
+    if method not in ("auto", "dense", "sparse"):
+        raise ConfigError("method", f"expected 'auto', 'dense' or 'sparse', got {method!r}", source="argument")
+    if method == "auto":
+        method = "sparse" if (n > _AUTO_SPARSE_N and r < n / 4) else "dense"
+    if method == "sparse" and r >= n:
+        raise ConfigError("n_modes", f"sparse method needs n_modes < n = {n}, got {r}", source="argument")
+    lam, phi = _sparse_eig(model, r) if method == "sparse" else _dense_eig(model, r)
+    omega = _frequencies(lam)
+    phi = normalize_shapes(phi, model.mass)
+    return _basis(model, omega, phi)
+
+
+def _basis(model: StructuralModel, omega: np.ndarray, phi: np.ndarray) -> ModalBasis:
+    modal_c = np.asarray(phi.T @ (model.damping @ phi))
+    modal_c = 0.5 * (modal_c + modal_c.T)
+    diag = np.diag(modal_c).copy()
+    rigid = omega <= _RIGID_RTOL * max(float(omega.max()), np.finfo(float).tiny)
+    zeta = np.empty_like(omega)
+    zeta[~rigid] = diag[~rigid] / (2.0 * omega[~rigid])
+    zeta[rigid] = np.where(np.abs(diag[rigid]) > 0.0, np.inf, 0.0)
+    for a in (omega, phi, zeta, modal_c):
+        a.setflags(write=False)
+    return ModalBasis(frequencies_rad_s=omega, shapes=phi, damping_ratios=zeta, modal_damping=modal_c)
+
+
+def participation_factors(model: StructuralModel, basis: ModalBasis, influence) -> np.ndarray:
+    """Modal participation factors ``Gamma = Phi^T M r``.
+
+    Parameters
+    ----------
+    model : StructuralModel
+        n DOFs.
+    basis : ModalBasis
+        r modes, shapes (n, r).
+    influence : (n,) or (n, k) array_like
+        Influence vector(s) ``r`` (e.g. ones for uniform ground motion of a shear building).
+
+    Returns
+    -------
+    (r,) or (r, k) ndarray
+    """
+    vec = np.asarray(influence, dtype=np.float64)
+    if vec.ndim not in (1, 2) or vec.shape[0] != model.n_dof:
+        raise ConfigError("influence", f"expected shape ({model.n_dof},) or ({model.n_dof}, k), got {vec.shape}",
+                          source="argument")
+    if basis.shapes.shape[0] != model.n_dof:
+        raise ModelError(f"basis: shapes have {basis.shapes.shape[0]} rows, model has {model.n_dof} DOFs")
+    return np.asarray(basis.shapes.T @ (model.mass @ vec))
+
+
+def truncate(basis: ModalBasis, n_modes: int) -> ModalBasis:
+    """Keep the lowest ``n_modes`` modes of ``basis`` (1 <= n_modes <= r)."""
+    r = basis.n_modes
+    if isinstance(n_modes, bool) or not isinstance(n_modes, (int, np.integer)) or not 1 <= n_modes <= r:
+        raise ConfigError("n_modes", f"expected an integer in 1..{r} (modes in basis), got {n_modes!r}",
+                          source="argument")
+    k = int(n_modes)
+    parts = (basis.frequencies_rad_s[:k].copy(), basis.shapes[:, :k].copy(),
+             basis.damping_ratios[:k].copy(), basis.modal_damping[:k, :k].copy())
+    for a in parts:
+        a.setflags(write=False)
+    return ModalBasis(*parts)
