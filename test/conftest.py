@@ -1,0 +1,43 @@
+"""Shared test fixtures.
+
+Every test that touches DDS gets its own ROS_DOMAIN_ID and localhost-only discovery,
+so tests running in parallel (or next to a user's ROS graph) never cross-talk.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+os.environ.setdefault("AMENT_PREFIX_PATH", str(Path(sys.prefix)))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+_domain_counter = itertools.count()
+
+
+def _next_domain_id() -> int:
+    # Domain ids 1..101 are safe for FastDDS port arithmetic; spread by pid so that
+    # several pytest processes on one machine do not collide.
+    return 1 + (os.getpid() * 7 + next(_domain_counter)) % 101
+
+
+@pytest.fixture
+def ros_domain(monkeypatch) -> int:
+    """A fresh ROS_DOMAIN_ID for this test (also exported to child processes)."""
+    domain = _next_domain_id()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return domain
+
+
+@pytest.fixture
+def repo_root() -> Path:
+    return REPO

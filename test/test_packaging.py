@@ -1,0 +1,76 @@
+"""The package is a real ament_python package: colcon builds it and `ros2 run` finds the nodes.
+
+`ros2 run structctl_ros <node>` resolves `<install>/structctl_ros/lib/structctl_ros/<node>`;
+this test builds with colcon into a temporary workspace and runs each one with --help.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def _node_names() -> tuple[str, ...]:
+    text = (REPO / "setup.py").read_text()
+    namespace: dict = {}
+    exec(compile(text.split("setup(", 1)[0], "setup.py", "exec"), namespace)  # NODES constant only
+    return namespace["NODES"]
+
+
+def test_package_xml_is_format_3_ament_python():
+    root = ET.parse(REPO / "package.xml").getroot()
+    assert root.tag == "package" and root.get("format") == "3"
+    assert root.findtext("name") == "structctl_ros"
+    assert root.find("export/build_type").text == "ament_python"
+    deps = {e.text for e in root.findall("exec_depend")}
+    for needed in ("rclpy", "std_msgs", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs",
+                   "std_srvs", "lifecycle_msgs"):
+        assert needed in deps, needed
+
+
+def test_setup_cfg_installs_scripts_where_ros2_run_looks():
+    text = (REPO / "setup.cfg").read_text()
+    assert "script_dir=$base/lib/structctl_ros" in text
+    assert "install_scripts=$base/lib/structctl_ros" in text
+
+
+@pytest.mark.slow
+def test_colcon_build_installs_every_node(tmp_path):
+    colcon = Path(sys.executable).with_name("colcon")
+    if not colcon.exists():
+        pytest.fail(f"colcon not installed next to {sys.executable}")
+    src = tmp_path / "ws" / "src" / "structctl_ros"
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
+        ".venv", ".git", "build", "install", "log", "bags", "out", "__pycache__", "*.egg-info",
+        ".pytest_cache", ".hypothesis"))
+    ws = tmp_path / "ws"
+    env = dict(os.environ)
+    build = subprocess.run(
+        [str(colcon), "build", "--packages-select", "structctl_ros", "--event-handlers",
+         "console_direct-"],
+        cwd=ws, env=env, capture_output=True, text=True, timeout=600,
+    )
+    assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
+    install = ws / "install" / "structctl_ros"
+    lib = install / "lib" / "structctl_ros"
+    site = next((install / "lib").glob("python3*/site-packages"))
+    env["PYTHONPATH"] = f"{site}{os.pathsep}{env.get('PYTHONPATH', '')}"
+    env["AMENT_PREFIX_PATH"] = f"{install}{os.pathsep}{env.get('AMENT_PREFIX_PATH', '')}"
+    assert (install / "share" / "ament_index" / "resource_index" / "packages" / "structctl_ros").exists()
+    assert (install / "share" / "structctl_ros" / "package.xml").exists()
+    assert list((install / "share" / "structctl_ros" / "config").glob("*.yaml"))
+    for node in _node_names() + ("structctl",):
+        exe = lib / node
+        assert exe.exists(), f"{exe} missing: ros2 run structctl_ros {node} would fail"
+        result = subprocess.run([sys.executable, str(exe), "--help"], env=env, cwd=tmp_path,
+                                capture_output=True, text=True, timeout=120)
+        assert result.returncode == 0, f"{node} --help: {result.stderr[-2000:]}"
+        assert "usage" in result.stdout.lower(), node
