@@ -1,0 +1,254 @@
+"""Exact zero-order-hold discretization and the state transition matrix.
+
+For ``x' = A x + B u + E w`` with ``u`` and ``w`` held constant over each sample
+interval ``dt`` (ZOH), the sampled state obeys exactly
+``x_{k+1} = Ad x_k + Bd u_k + Ed w_k`` with ``Ad = e^{A dt}`` and
+``[Bd Ed] = int_0^dt e^{A s} ds [B E]``; both come from one matrix exponential of the
+augmented matrix ``[[A, B, E], [0, 0, 0]] dt`` (Meirovitch 1990, sec. 3.x).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .errors import ConfigError, ModelError
+from .statespace import StateSpaceModel
+
+__all__ = ["DiscreteStateSpace", "discretize_zoh", "transition_matrix", "discretize_noise_van_loan",
+           "modal_damping_is_diagonal"]
+
+#: relative tolerance for "the modal damping block is diagonal"
+_DIAGONAL_RTOL = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class DiscreteStateSpace:
+    """Sampled model ``x_{k+1} = Ad x_k + Bd u_k + Ed w_k``, ``y_k = C x_k + D u + F w_k``.
+
+    Attributes
+    ----------
+    Ad : (ns, ns) ndarray
+    Bd : (ns, m) ndarray
+    Ed : (ns, nw) ndarray
+    C : (p, ns) ndarray
+    D : (p, m) ndarray
+    F : (p, nw) ndarray
+    dt_s : float
+        Sample interval.
+    state_names, input_names, disturbance_names, output_names : tuple of str
+    coordinates : {"physical", "modal"}
+    basis : ModalBasis or None
+    continuous : StateSpaceModel or None
+        The model this was sampled from.
+    method : str
+        ``"expm"`` (augmented exponential) or ``"modal"`` (per-mode 2x2 blocks).
+    """
+
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Ed: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    F: np.ndarray
+    dt_s: float
+    state_names: tuple = ()
+    input_names: tuple = ()
+    disturbance_names: tuple = ()
+    output_names: tuple = ()
+    coordinates: str = "physical"
+    basis: object = None
+    continuous: object = None
+    method: str = "expm"
+
+    def __post_init__(self) -> None:
+        for k in ("Ad", "Bd", "Ed", "C", "D", "F"):
+            arr = np.array(getattr(self, k), dtype=np.float64)
+            arr.setflags(write=False)
+            object.__setattr__(self, k, arr)
+        ns, m, nw, p = self.Ad.shape[0], self.Bd.shape[1], self.Ed.shape[1], self.C.shape[0]
+        expected = {"Ad": (ns, ns), "Bd": (ns, m), "Ed": (ns, nw), "C": (p, ns), "D": (p, m), "F": (p, nw)}
+        for k, shape in expected.items():
+            if getattr(self, k).shape != shape:
+                raise ModelError(f"discrete state space {k}: expected shape {shape}, got {getattr(self, k).shape}")
+        _check_dt(self.dt_s)
+        object.__setattr__(self, "dt_s", float(self.dt_s))
+
+    n_states = property(lambda self: self.Ad.shape[0], doc="ns")
+    n_inputs = property(lambda self: self.Bd.shape[1], doc="m")
+    n_disturbances = property(lambda self: self.Ed.shape[1], doc="nw")
+    n_outputs = property(lambda self: self.C.shape[0], doc="p")
+
+
+def _check_dt(dt_s) -> float:
+    if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float, np.floating, np.integer)) \
+            or not np.isfinite(dt_s) or dt_s <= 0:
+        raise ConfigError("dt_s", f"expected a positive finite sample interval in s, got {dt_s!r}",
+                          source="argument")
+    return float(dt_s)
+
+
+def _square(A, name: str = "A") -> np.ndarray:
+    arr = np.asarray(A, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
+        raise ModelError(f"{name}: expected a square (ns, ns) matrix, got shape {arr.shape}")
+    return arr
+
+
+def transition_matrix(A, t_s: float) -> np.ndarray:
+    """State transition matrix ``Phi(t) = e^{A t}``.
+
+    Parameters
+    ----------
+    A : (ns, ns) array_like
+    t_s : float
+        Time (any sign).
+
+    Returns
+    -------
+    (ns, ns) ndarray
+    """
+    arr = _square(A)
+    t = float(t_s)
+    if not np.isfinite(t):
+        raise ConfigError("t_s", f"expected a finite time in s, got {t_s!r}", source="argument")
+    return scipy.linalg.expm(arr * t)
+
+
+def zoh_matrices(A, B, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(e^{A dt}, int_0^dt e^{A s} ds B)`` from one augmented matrix exponential.
+
+    Parameters
+    ----------
+    A : (ns, ns) array_like
+    B : (ns, k) array_like
+
+    Returns
+    -------
+    Ad : (ns, ns) ndarray
+    Bd : (ns, k) ndarray
+    """
+    arr = _square(A)
+    b = np.asarray(B, dtype=np.float64).reshape(arr.shape[0], -1)
+    ns, k = b.shape
+    aug = np.zeros((ns + k, ns + k))
+    aug[:ns, :ns] = arr
+    aug[:ns, ns:] = b
+    ex = scipy.linalg.expm(aug * _check_dt(dt_s))
+    return ex[:ns, :ns], ex[:ns, ns:]
+
+
+def modal_damping_is_diagonal(ss: StateSpaceModel) -> bool:
+    """True if ``ss`` is modal with ``A = [[0, I], [-diag, -diag]]`` (uncoupled modes)."""
+    if ss.coordinates != "modal" or ss.n_states % 2:
+        return False
+    r = ss.n_states // 2
+    lower = ss.A[r:]
+    off = lower - np.hstack([np.diag(np.diag(lower[:, :r])), np.diag(np.diag(lower[:, r:]))])
+    scale = max(float(np.max(np.abs(lower))) if lower.size else 0.0, np.finfo(float).tiny)
+    top_ok = np.array_equal(ss.A[:r, :r], np.zeros((r, r))) and np.array_equal(ss.A[:r, r:], np.eye(r))
+    return top_ok and float(np.max(np.abs(off), initial=0.0)) <= _DIAGONAL_RTOL * scale
+
+
+def _modal_zoh(ss: StateSpaceModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-mode ZOH: r stacked 3x3 exponentials ``[[0,1,0],[-w^2,-2zw,1],[0,0,0]] dt``.
+
+    The inputs of mode i enter only its velocity equation (rows r+i of [B E]), so
+    mode i's ZOH input matrix is ``gamma_i (2,) outer (row r+i of [B E])``. O(r).
+    """
+    r = ss.n_states // 2
+    if np.any(ss.B[:r]) or np.any(ss.E[:r]):
+        raise ModelError("modal state space: expected zero input rows for the eta block (B[:r], E[:r])")
+    idx = np.arange(r)
+    stiff = -ss.A[r + idx, idx]
+    damp = -ss.A[r + idx, r + idx]
+    blocks = np.zeros((r, 3, 3))
+    blocks[:, 0, 1] = 1.0
+    blocks[:, 1, 0] = -stiff
+    blocks[:, 1, 1] = -damp
+    blocks[:, 1, 2] = 1.0
+    ex = scipy.linalg.expm(blocks * dt)  # (r, 3, 3), batched
+    Ad = np.zeros((2 * r, 2 * r))
+    Ad[idx, idx] = ex[:, 0, 0]
+    Ad[idx, r + idx] = ex[:, 0, 1]
+    Ad[r + idx, idx] = ex[:, 1, 0]
+    Ad[r + idx, r + idx] = ex[:, 1, 1]
+    inputs = np.hstack([ss.B, ss.E])[r:]  # (r, m + nw)
+    BEd = np.vstack([ex[:, 0, 2, None] * inputs, ex[:, 1, 2, None] * inputs])
+    return Ad, BEd
+
+
+def discretize_zoh(ss: StateSpaceModel, dt_s: float, *, method: str = "auto") -> DiscreteStateSpace:
+    """Exact ZOH sampling of ``ss`` at interval ``dt_s`` (both ``u`` and ``w`` held).
+
+    Parameters
+    ----------
+    ss : StateSpaceModel
+        ns states, m inputs, nw disturbances.
+    dt_s : float
+    method : {"auto", "expm", "modal"}
+        ``"auto"`` uses per-mode 2x2 closed-form blocks (O(r)) when ``ss`` is modal with
+        diagonal modal damping, else the augmented exponential of
+        ``[[A, B, E], [0, 0, 0]] dt`` (O(ns^3)).
+
+    Returns
+    -------
+    DiscreteStateSpace
+        Ad (ns, ns), Bd (ns, m), Ed (ns, nw); C, D, F copied from ``ss``.
+    """
+    dt = _check_dt(dt_s)
+    if method not in ("auto", "expm", "modal"):
+        raise ConfigError("method", f"expected 'auto', 'expm' or 'modal', got {method!r}", source="argument")
+    diagonal = modal_damping_is_diagonal(ss)
+    if method == "modal" and not diagonal:
+        raise ConfigError("method", "'modal' needs a modal model with diagonal modal damping, "
+                                    f"got coordinates={ss.coordinates!r} with coupled modes", source="argument")
+    use_modal = diagonal if method == "auto" else method == "modal"
+    if use_modal:
+        Ad, BEd = _modal_zoh(ss, dt)
+    else:
+        Ad, BEd = zoh_matrices(ss.A, np.hstack([ss.B, ss.E]), dt)
+    m = ss.n_inputs
+    return DiscreteStateSpace(
+        Ad=Ad, Bd=BEd[:, :m], Ed=BEd[:, m:], C=ss.C, D=ss.D, F=ss.F, dt_s=dt,
+        state_names=ss.state_names, input_names=ss.input_names, disturbance_names=ss.disturbance_names,
+        output_names=ss.output_names, coordinates=ss.coordinates, basis=ss.basis, continuous=ss,
+        method="modal" if use_modal else "expm",
+    )
+
+
+def discretize_noise_van_loan(A, G, Qc, dt_s: float) -> np.ndarray:
+    """Discrete process-noise covariance by Van Loan's method (1978).
+
+    For ``x' = A x + G w`` with white ``w`` of intensity ``Qc``
+    (``E[w(t) w(s)^T] = Qc delta(t - s)``) the sampled noise has covariance
+    ``Qd = int_0^dt e^{A s} G Qc G^T e^{A^T s} ds``.
+
+    Parameters
+    ----------
+    A : (ns, ns) array_like
+    G : (ns, q) array_like
+    Qc : (q, q) array_like, symmetric PSD
+    dt_s : float
+
+    Returns
+    -------
+    (ns, ns) ndarray, symmetric
+    """
+    a = _square(A)
+    ns = a.shape[0]
+    g = np.asarray(G, dtype=np.float64).reshape(ns, -1)
+    q = np.atleast_2d(np.asarray(Qc, dtype=np.float64))
+    if q.shape != (g.shape[1], g.shape[1]):
+        raise ConfigError("Qc", f"expected shape ({g.shape[1]}, {g.shape[1]}) to match G, got {q.shape}",
+                          source="argument")
+    dt = _check_dt(dt_s)
+    big = np.zeros((2 * ns, 2 * ns))
+    big[:ns, :ns] = -a
+    big[:ns, ns:] = g @ q @ g.T
+    big[ns:, ns:] = a.T
+    ex = scipy.linalg.expm(big * dt)
+    phi = ex[ns:, ns:].T
+    qd = phi @ ex[:ns, ns:]
+    return 0.5 * (qd + qd.T)

@@ -1,0 +1,184 @@
+"""Discrete-time plant stepper and open-loop simulation.
+
+Sampling convention (docs/ARCHITECTURE.md): at sample k the plant publishes
+``y_k = C x_k + D u_{k-1} + F w_k`` (``u_{k-1}``: the command held at ``t_k``,
+``u_{-1} = 0``), then advances ``x_{k+1} = Ad x_k + Bd u_k + Ed w_k`` with ``u_k`` held
+over ``[t_k, t_{k+1})``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .discretize import DiscreteStateSpace
+from .errors import ConfigError, SimulationError
+
+__all__ = ["DiscretePlant", "simulate_open_loop"]
+
+
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    view = arr.view()
+    view.flags.writeable = False
+    return view
+
+
+class DiscretePlant:
+    """Stateful sampled plant; all work arrays are preallocated.
+
+    Parameters
+    ----------
+    model : DiscreteStateSpace
+        ns states, m inputs, nw disturbances, p outputs.
+    x0 : (ns,) array_like, optional
+        Initial state (zeros if omitted).
+    """
+
+    def __init__(self, model: DiscreteStateSpace, *, x0: np.ndarray | None = None) -> None:
+        if not isinstance(model, DiscreteStateSpace):
+            raise ConfigError("model", f"expected a DiscreteStateSpace, got {type(model).__name__}",
+                              source="argument")
+        self.model = model
+        self._Ad, self._Bd, self._Ed = model.Ad, model.Bd, model.Ed
+        self._C, self._D, self._F = model.C, model.D, model.F
+        ns, m, nw, p = model.n_states, model.n_inputs, model.n_disturbances, model.n_outputs
+        self._x = np.zeros(ns)
+        self._x_next = np.zeros(ns)
+        self._tmp_x = np.zeros(ns)
+        self._y = np.zeros(p)
+        self._tmp_y = np.zeros(p)
+        self._zero_u = np.zeros(m)
+        self._zero_w = np.zeros(nw)
+        self._state_view = _readonly(self._x)
+        self._y_view = _readonly(self._y)
+        self.k = 0
+        self.reset(x0)
+
+    @property
+    def state(self) -> np.ndarray:
+        """(ns,) current state ``x_k`` (read-only view of the internal array)."""
+        return self._state_view
+
+    def reset(self, x0: np.ndarray | None = None) -> None:
+        """Set ``x_0 = x0`` (zeros if omitted) and the sample counter to 0."""
+        if x0 is None:
+            self._x.fill(0.0)
+        else:
+            x = np.asarray(x0, dtype=np.float64)
+            if x.shape != self._x.shape or not np.all(np.isfinite(x)):
+                raise ConfigError("x0", f"expected a finite array of shape {self._x.shape}, got shape {x.shape}",
+                                  source="argument")
+            self._x[:] = x
+        self.k = 0
+
+    def _vec(self, value, zero: np.ndarray, field: str) -> np.ndarray:
+        if value is None:
+            return zero
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != zero.shape:
+            raise SimulationError(f"plant {field}: expected shape {zero.shape}, got {arr.shape}")
+        return arr
+
+    def output(self, u_held=None, w=None) -> np.ndarray:
+        """``y_k = C x_k + D u_held + F w_k``.
+
+        Parameters
+        ----------
+        u_held : (m,) array_like, optional
+            Command held at ``t_k`` (``u_{k-1}``); zeros if omitted.
+        w : (nw,) array_like, optional
+            Disturbance at sample k; zeros if omitted.
+
+        Returns
+        -------
+        (p,) ndarray
+            Read-only view of an internal buffer, overwritten by the next call.
+        """
+        u = self._vec(u_held, self._zero_u, "u_held")
+        ww = self._vec(w, self._zero_w, "w")
+        y = self._y
+        np.matmul(self._C, self._x, out=y)
+        np.matmul(self._D, u, out=self._tmp_y)
+        y += self._tmp_y
+        np.matmul(self._F, ww, out=self._tmp_y)
+        y += self._tmp_y
+        return self._y_view
+
+    def step(self, u=None, w=None) -> None:
+        """Advance ``x_{k+1} = Ad x_k + Bd u_k + Ed w_k``.
+
+        Raises
+        ------
+        SimulationError
+            On a wrong input shape or if the state becomes non-finite.
+        """
+        uu = self._vec(u, self._zero_u, "u")
+        ww = self._vec(w, self._zero_w, "w")
+        nxt = self._x_next
+        np.matmul(self._Ad, self._x, out=nxt)
+        np.matmul(self._Bd, uu, out=self._tmp_x)
+        nxt += self._tmp_x
+        np.matmul(self._Ed, ww, out=self._tmp_x)
+        nxt += self._tmp_x
+        if not math.isfinite(float(nxt.dot(nxt))):
+            raise SimulationError(f"plant step {self.k}: state became non-finite (diverged or non-finite input)")
+        self._x[:] = nxt
+        self.k += 1
+
+
+def _signal(value, n_steps: int | None, width: int, field: str) -> np.ndarray | None:
+    if value is None:
+        return None
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 1 and width == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2 or arr.shape[1] != width or (n_steps is not None and arr.shape[0] != n_steps):
+        want = f"({n_steps if n_steps is not None else 'N'}, {width})"
+        raise ConfigError(field, f"expected shape {want}, got {arr.shape}", source="argument")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(field, "expected finite samples, found NaN or inf", source="argument")
+    return arr
+
+
+def simulate_open_loop(dss: DiscreteStateSpace, u=None, w=None, *, x0=None,
+                       n_steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Open-loop response under the sampling convention.
+
+    Parameters
+    ----------
+    dss : DiscreteStateSpace
+    u : (N, m) array_like, optional
+        ``u_k`` held over ``[t_k, t_{k+1})``; zeros if omitted.
+    w : (N, nw) array_like, optional
+        ``w_k``; zeros if omitted.
+    x0 : (ns,) array_like, optional
+    n_steps : int, optional
+        N, needed only if both ``u`` and ``w`` are omitted.
+
+    Returns
+    -------
+    x : (N + 1, ns) ndarray
+        ``x_0 .. x_N``.
+    y : (N, p) ndarray
+        ``y_k = C x_k + D u_{k-1} + F w_k`` with ``u_{-1} = 0``.
+    """
+    uu = _signal(u, n_steps, dss.n_inputs, "u")
+    n = n_steps if n_steps is not None else (uu.shape[0] if uu is not None else None)
+    ww = _signal(w, n, dss.n_disturbances, "w")
+    n = n if n is not None else (ww.shape[0] if ww is not None else None)
+    if n is None:
+        raise ConfigError("n_steps", "expected u, w or n_steps to fix the number of samples, got none",
+                          source="argument")
+    plant = DiscretePlant(dss, x0=x0)
+    x = np.empty((n + 1, dss.n_states))
+    y = np.empty((n, dss.n_outputs))
+    x[0] = plant.state
+    u_prev = None
+    for k in range(n):
+        uk = uu[k] if uu is not None else None
+        wk = ww[k] if ww is not None else None
+        y[k] = plant.output(u_prev, wk)
+        plant.step(uk, wk)
+        x[k + 1] = plant.state
+        u_prev = uk
+    return x, y
