@@ -102,13 +102,31 @@ def _frequencies(eigvals: np.ndarray) -> np.ndarray:
 
 
 def _dense_eig(model: StructuralModel, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest r eigenpairs of (K, M), solved as the inverted pencil ``M phi = nu (K - sigma M) phi``.
+
+    ``nu = 1 / (lambda - sigma)``: LAPACK's absolute accuracy ``eps * nu_max`` then gives the
+    *low* modes to relative accuracy ~eps instead of ``eps * lambda_max / lambda_1`` (which is
+    ~1e-6 for a few-hundred-element beam). Modes far up the spectrum (nu < 1e-6 nu_max) get
+    their eigenvalue from the Rayleigh quotient, which is accurate there.
+    """
     m, _, k = model.dense()
-    lam, phi = scipy.linalg.eigh(k, m, subset_by_index=[0, r - 1], check_finite=False)
-    return lam, phi
+    n = model.n_dof
+    sigma = _sparse_shift(model)
+    nu, phi = scipy.linalg.eigh(m, k - sigma * m, subset_by_index=[n - r, n - 1], check_finite=False)
+    nu, phi = nu[::-1], phi[:, ::-1]
+    lam = np.empty(r)
+    far = nu < 1e-6 * nu[0]
+    lam[~far] = 1.0 / nu[~far] + sigma
+    if np.any(far):
+        pf = phi[:, far]
+        lam[far] = np.einsum("ij,ij->j", pf, k @ pf) / np.einsum("ij,ij->j", pf, m @ pf)
+    order = np.argsort(lam, kind="stable")
+    return lam[order], phi[:, order]
 
 
 def _sparse_shift(model: StructuralModel) -> float:
-    """Small negative shift: -1e-12 * max(diag K / diag M) (a crude lambda_max)."""
+    """Small negative shift ``-1e-12 * max(diag K / diag M)`` (the ratio is a crude lambda_max),
+    so that ``K - sigma M`` is positive definite even with rigid-body modes."""
     kd = np.asarray(model.stiffness.diagonal(), dtype=np.float64)
     md = np.asarray(model.mass.diagonal(), dtype=np.float64)
     lam_scale = float(np.max(np.abs(kd) / md))
