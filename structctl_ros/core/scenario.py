@@ -1,0 +1,315 @@
+"""Scenario: everything one run needs, built from a validated config.
+
+Building order: structure -> damping -> actuators / sensors -> state space
+(physical or modal) -> exact ZOH discretization -> precomputed disturbance
+``w`` (n_steps, nw) and sensor noise ``v`` (n_steps, p).
+
+Disturbance columns (E, F): ground-motion entries first (``E = [0; -r]`` through
+:func:`~structctl_ros.core.io.uniform_ground_input`, in m/s^2), then force entries in
+config order (point forces in N built as :class:`~structctl_ros.core.io.Actuator`
+influence vectors and passed as ``disturbances=`` to the state-space builders, so
+``E = [0; M^-1 d]``). ``w_k`` is held (ZOH) over ``[t_k, t_{k+1})``, ``t_k = k dt_s``.
+
+Random streams (all reproducible per ``simulation.seed``):
+
+* sensor noise: ``numpy.random.default_rng(seed)``, ``v = std * standard_normal((n_steps, p))``;
+* disturbance entry ``i`` (noise forces, stochastic ground motion): ``default_rng([seed, 1 + i])``,
+  so adding a sensor or a disturbance does not change the other streams.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Mapping
+
+import numpy as np
+
+from .config import validate_config
+from .errors import ConfigError, StructCtlError
+from .schema import index, join
+
+__all__ = ["Scenario", "build", "build_structure", "apply_damping", "config_sha256",
+           "disturbance_signals", "ground_acceleration"]
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """Everything a run needs (see ``docs/ARCHITECTURE.md``).
+
+    Attributes
+    ----------
+    name : str
+    config : dict
+        Validated config, defaults filled in.
+    config_sha256 : str
+        SHA-256 of the canonical JSON of ``config`` (sorted keys, no spaces).
+    structure : StructuralModel
+        With the configured damping matrix.
+    actuators : tuple of Actuator, length m
+    sensors : tuple of Sensor, length p
+    continuous : StateSpaceModel
+        In the configured coordinates (physical ``[q; q']`` or modal ``[eta; eta']``).
+    discrete : DiscreteStateSpace
+        Exact ZOH of ``continuous`` at ``dt_s``.
+    dt_s : float
+        ``1 / simulation.rate_hz``.
+    n_steps : int
+        ``round(duration_s / dt_s)``.
+    disturbance : (n_steps, nw) ndarray
+        ``w_k`` per plant sample, columns in ``discrete.disturbance_names`` order.
+    sensor_noise : (n_steps, p) ndarray
+        ``v_k`` added to ``y_k``.
+    sensor_noise_std : (p,) ndarray
+    saturation_n : (m,) ndarray
+        Per-actuator ``|u|`` limit in N (``inf`` = none).
+    seed : int
+    controller_config, estimator_config : dict
+        The ``controller`` / ``estimator`` sections, for ``control.design_from_model``.
+    source_path : str or None
+        The YAML file the scenario came from (extension to the contract).
+    """
+
+    name: str
+    config: dict
+    config_sha256: str
+    structure: object
+    actuators: tuple
+    sensors: tuple
+    continuous: object
+    discrete: object
+    dt_s: float
+    n_steps: int
+    disturbance: np.ndarray
+    sensor_noise: np.ndarray
+    sensor_noise_std: np.ndarray
+    saturation_n: np.ndarray
+    seed: int
+    controller_config: dict
+    estimator_config: dict
+    source_path: str | None = None
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """(n_steps,) sample times ``k dt_s``."""
+        return np.arange(self.n_steps) * self.dt_s
+
+    @property
+    def basis(self):
+        """The retained :class:`ModalBasis` for modal models, else None."""
+        return self.continuous.basis
+
+
+def config_sha256(cfg: Mapping) -> str:
+    """SHA-256 hex digest of the canonical JSON (sorted keys, compact) of ``cfg``."""
+    text = json.dumps(cfg, sort_keys=True, separators=(",", ":"), allow_nan=False, ensure_ascii=True)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+@contextlib.contextmanager
+def _field(path: str) -> Iterator[None]:
+    """Re-raise errors of a builder as a ConfigError naming the config field ``path``."""
+    try:
+        yield
+    except ConfigError as exc:
+        if exc.source == "config":
+            raise
+        sub = exc.field.split("'.")[-1] if "'." in exc.field else exc.field
+        raise ConfigError(join(path, sub) if sub else path, exc.problem) from None
+    except StructCtlError as exc:
+        raise ConfigError(path, str(exc)) from None
+
+
+def _expand(value, n: int) -> np.ndarray:
+    return np.full(n, float(value)) if np.isscalar(value) else np.asarray(value, dtype=float)
+
+
+def build_structure(s: Mapping):
+    """StructuralModel of a validated ``structure`` section (its own damping, if any)."""
+    from . import fem, lumped
+
+    kind = s["type"]
+    with _field("structure"):
+        if kind == "lumped":
+            return lumped.lumped_model(s["mass_kg"], s["stiffness_n_m"], s["damping_n_s_m"], s["dof_names"],
+                                       description="explicit lumped model")
+        if kind == "chain":
+            return lumped.spring_mass_chain(s["masses_kg"], s["stiffnesses_n_m"], dampers_n_s_m=s["dampers_n_s_m"],
+                                            fixed_left=s["fixed_left"], fixed_right=s["fixed_right"])
+        if kind == "shear_building":
+            n = s["floors"]
+            c = None if s["damping_n_s_m"] is None else _expand(s["damping_n_s_m"], n)
+            return lumped.shear_building(_expand(s["mass_kg"], n), _expand(s["stiffness_n_m"], n),
+                                         story_damping_n_s_m=c)
+        common = dict(length_m=s["length_m"], n_elements=s["n_elements"], rho_A_kg_m=s["rho_A_kg_m"],
+                      left=s["left"], right=s["right"], mass_matrix=s["mass_matrix"], sparse=s["sparse"],
+                      point_masses=[(p["x_m"], p["mass_kg"]) for p in s["point_masses"]],
+                      springs=[(p["x_m"], p["stiffness_n_m"]) for p in s["springs"]])
+        if kind == "beam":
+            return fem.beam_model(EI_n_m2=s["EI_n_m2"], **common)
+        return fem.rod_model(EA_n=s["EA_n"], **common)
+    raise AssertionError(kind)  # pragma: no cover - the schema admits no other type
+
+
+def apply_damping(model, d: Mapping):
+    """Return ``model`` with the damping of a validated ``damping`` section."""
+    kind = d["type"]
+    if kind in ("explicit", "none"):
+        return model
+    from . import damping, modal
+
+    with _field("damping"):
+        if kind == "rayleigh":
+            return damping.rayleigh_damping(model, alpha=d["alpha"], beta=d["beta"])
+        i, j = d["modes"] if kind == "rayleigh_ratios" else (1, 1)
+        basis = modal.modal_analysis(model, n_modes=max(i, j) if kind == "rayleigh_ratios" else None)
+        if kind == "rayleigh_ratios":
+            wi, wj = basis.frequencies_rad_s[i - 1], basis.frequencies_rad_s[j - 1]
+            alpha, beta = damping.rayleigh_coefficients_for(float(wi), float(wj), d["zeta"], d["zeta"])
+            return damping.rayleigh_damping(model, alpha=alpha, beta=beta)
+        ratios = d["ratios"] if d["ratios"] is not None else [d["ratio"]] * model.n_dof
+        return damping.modal_damping(model, ratios, basis=basis)
+
+
+def _io(model, cfg: Mapping):
+    from . import io
+
+    actuators, sensors = [], []
+    for i, a in enumerate(cfg["actuators"]):
+        with _field(index("actuators", i)):
+            actuators.append(io.actuator_at_dof(model, a["name"], a["dof"]) if a["dof"] is not None
+                             else io.actuator_at_point(model, a["name"], a["x_m"]))
+    for i, s in enumerate(cfg["sensors"]):
+        with _field(index("sensors", i)):
+            sensors.append(io.sensor_at_dof(model, s["name"], s["dof"], s["kind"], absolute=s["absolute"])
+                           if s["dof"] is not None else
+                           io.sensor_at_point(model, s["name"], s["x_m"], s["kind"], absolute=s["absolute"]))
+    return tuple(actuators), tuple(sensors)
+
+
+def _disturbance_inputs(model, entries):
+    """(ground inputs, force disturbances, entries in E-column order)."""
+    from . import io
+
+    ground, forces, g_entries, f_entries = [], [], [], []
+    for i, d in enumerate(entries):
+        path = index("disturbance", i)
+        with _field(path):
+            if d["type"] == "ground_motion":
+                ground.append(io.uniform_ground_input(model, name=d["name"]))
+                g_entries.append((i, d))
+            else:
+                forces.append(io.actuator_at_dof(model, d["name"], d["dof"]) if d["dof"] is not None
+                              else io.actuator_at_point(model, d["name"], d["x_m"]))
+                f_entries.append((i, d))
+    return ground, forces, g_entries + f_entries
+
+
+def ground_acceleration(d: Mapping, *, dt_s: float, n_steps: int, rng: np.random.Generator,
+                        base_dir: Path | None, path: str) -> np.ndarray:
+    """(n_record,) ground acceleration (m/s^2) of a ground-motion entry at ``dt_s``, scaled."""
+    from . import ground_motion as gm_mod
+
+    rec = d["record"]
+    with _field(path):
+        if rec in ("kanai_tajimi", "clough_penzien"):
+            gm = _stochastic(gm_mod, d, dt_s=dt_s, n_steps=n_steps, rng=rng)
+        elif rec.lower().endswith(".at2"):
+            p = Path(rec)
+            if not p.is_absolute() and base_dir is not None:
+                p = base_dir / p
+            gm = gm_mod.read_at2(p)
+        else:
+            gm = gm_mod.builtin(rec)
+        gm = gm_mod.resample(gm, dt_s)
+        if d["pga_m_s2"] is not None:
+            gm = gm_mod.scale_to_pga(gm, d["pga_m_s2"])
+        acc = np.asarray(_acceleration(gm), dtype=float)
+    scale = 1.0 if d["scale"] is None else d["scale"]
+    return scale * acc
+
+
+def _acceleration(gm) -> np.ndarray:
+    for attr in ("acceleration_m_s2", "accel_m_s2", "acceleration"):
+        if hasattr(gm, attr):
+            return getattr(gm, attr)
+    return gm
+
+
+def _stochastic(gm_mod, d: Mapping, *, dt_s: float, n_steps: int, rng: np.random.Generator):
+    keys = ("s0_m2_s3", "omega_g_rad_s", "zeta_g") + (("omega_f_rad_s", "zeta_f")
+                                                      if d["record"] == "clough_penzien" else ())
+    kwargs = {k: d[k] for k in keys if d[k] is not None}
+    duration = d["duration_s"] if d["duration_s"] is not None else n_steps * dt_s - d["start_s"]
+    fn = getattr(gm_mod, d["record"])
+    return fn(duration_s=duration, dt_s=dt_s, rng=rng, **kwargs)
+
+
+def disturbance_signals(entries, *, dt_s: float, n_steps: int, seed: int,
+                        base_dir: Path | None = None) -> np.ndarray:
+    """(n_steps, len(entries)) ``w_k`` of ``(config index, entry)`` pairs, in the given order.
+
+    Before ``start_s`` every signal is 0; a ground-motion record shorter than the run
+    is followed by zeros.
+    """
+    w = np.zeros((n_steps, len(entries)))
+    t = np.arange(n_steps) * dt_s
+    for col, (i, d) in enumerate(entries):
+        rng = np.random.default_rng([seed, 1 + i])
+        k0 = min(n_steps, int(round(d["start_s"] / dt_s)))
+        tau = t[k0:] - k0 * dt_s
+        kind = d["type"]
+        if kind == "ground_motion":
+            acc = ground_acceleration(d, dt_s=dt_s, n_steps=n_steps, rng=rng, base_dir=base_dir,
+                                      path=index("disturbance", i))
+            n = min(acc.size, n_steps - k0)
+            w[k0:k0 + n, col] = acc[:n]
+        elif kind == "step":
+            w[k0:, col] = d["amplitude_n"]
+        elif kind == "impulse":
+            width = 1 if d["width_s"] is None else max(1, int(round(d["width_s"] / dt_s)))
+            w[k0:k0 + width, col] = d["amplitude_n"]
+        elif kind == "harmonic":
+            w[k0:, col] = d["amplitude_n"] * np.sin(2.0 * np.pi * d["frequency_hz"] * tau + d["phase_rad"])
+        elif kind == "noise":
+            w[k0:, col] = d["std_n"] * rng.standard_normal(n_steps - k0)
+    return w
+
+
+def build(cfg: Mapping, *, source_path=None) -> Scenario:
+    """Build a :class:`Scenario` from a config dict (validated again here, idempotently)."""
+    from . import discretize, modal, statespace
+
+    cfg = validate_config(cfg)
+    sim = cfg["simulation"]
+    dt_s = 1.0 / sim["rate_hz"]
+    n_steps = int(round(sim["duration_s"] * sim["rate_hz"]))
+    seed = sim["seed"]
+    structure = apply_damping(build_structure(cfg["structure"]), cfg["damping"])
+    actuators, sensors = _io(structure, cfg)
+    ground, forces, ordered = _disturbance_inputs(structure, cfg["disturbance"])
+    with _field("model"):
+        if cfg["model"]["coordinates"] == "modal":
+            basis = modal.modal_analysis(structure, n_modes=cfg["model"]["n_modes"])
+            ss = statespace.modal_state_space(structure, basis, actuators, sensors, ground=ground,
+                                              disturbances=forces)
+        else:
+            ss = statespace.physical_state_space(structure, actuators, sensors, ground=ground,
+                                                 disturbances=forces)
+        dss = discretize.discretize_zoh(ss, dt_s)
+    base_dir = Path(source_path).resolve().parent if source_path is not None else None
+    w = disturbance_signals(ordered, dt_s=dt_s, n_steps=n_steps, seed=seed, base_dir=base_dir)
+    std = np.array([s["noise_std"] for s in cfg["sensors"]], dtype=float)
+    v = np.random.default_rng(seed).standard_normal((n_steps, std.size)) * std
+    sat = np.array([np.inf if a["limit_n"] is None else a["limit_n"] for a in cfg["actuators"]], dtype=float)
+    for arr in (w, v, std, sat):
+        arr.setflags(write=False)
+    return Scenario(
+        name=cfg["name"], config=cfg, config_sha256=config_sha256(cfg), structure=structure,
+        actuators=actuators, sensors=sensors, continuous=ss, discrete=dss, dt_s=dt_s, n_steps=n_steps,
+        disturbance=w, sensor_noise=v, sensor_noise_std=std, saturation_n=sat, seed=seed,
+        controller_config=dict(cfg["controller"]), estimator_config=dict(cfg["estimator"]),
+        source_path=None if source_path is None else str(source_path),
+    )
