@@ -1,0 +1,276 @@
+"""Read rosbag2 MCAP bags with the ``mcap`` reader; decode with ``mcap_ros2``.
+
+A bag is a directory with ``metadata.yaml`` and ``*.mcap`` files, or a single
+``.mcap`` file. Counts and times come from each file's MCAP summary (not from
+``metadata.yaml``), so they describe what is really in the files.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Mapping
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from structctl_ros.bag.writer import QosProfile
+from structctl_ros.core.errors import BagError
+
+
+@dataclass(frozen=True)
+class TopicSummary:
+    """One topic of a bag."""
+
+    name: str
+    msg_type: str
+    message_count: int
+    serialization_format: str = "cdr"
+    qos_profiles: tuple[QosProfile, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "type": self.msg_type,
+            "count": self.message_count,
+            "serialization_format": self.serialization_format,
+        }
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    """What ``structctl bag info`` shows (like ``ros2 bag info``)."""
+
+    path: Path
+    storage_identifier: str
+    files: tuple[Path, ...]
+    size_bytes: int
+    start_ns: int
+    end_ns: int
+    message_count: int
+    topics: tuple[TopicSummary, ...]
+    ros_distro: str = ""
+
+    @property
+    def duration_ns(self) -> int:
+        return max(0, self.end_ns - self.start_ns)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "path": str(self.path),
+            "storage_identifier": self.storage_identifier,
+            "files": [str(f.name) for f in self.files],
+            "size_bytes": self.size_bytes,
+            "start_ns": self.start_ns,
+            "end_ns": self.end_ns,
+            "duration_s": self.duration_ns * 1e-9,
+            "message_count": self.message_count,
+            "ros_distro": self.ros_distro,
+            "topics": [t.to_dict() for t in self.topics],
+        }
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    """One stored message: raw CDR ``data`` plus its times."""
+
+    topic: str
+    msg_type: str
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    data: bytes = field(repr=False)
+
+
+_INDEX_RE = re.compile(r"_(\d+)\.mcap$")
+
+
+def _file_order(path: Path) -> tuple[int, str]:
+    match = _INDEX_RE.search(path.name)
+    return (int(match.group(1)) if match else -1, path.name)
+
+
+def read_metadata_yaml(bag_dir: Path) -> dict[str, Any] | None:
+    """``rosbag2_bagfile_information`` of ``<bag_dir>/metadata.yaml`` (None if absent)."""
+    path = Path(bag_dir) / "metadata.yaml"
+    if not path.is_file():
+        return None
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+        info = doc["rosbag2_bagfile_information"]
+    except (yaml.YAMLError, TypeError, KeyError) as exc:
+        raise BagError(
+            f"bag metadata '{path}': expected a rosbag2 metadata.yaml, could not parse ({exc})"
+        ) from None
+    if not isinstance(info, dict):
+        raise BagError(f"bag metadata '{path}': expected a mapping, got {type(info).__name__}")
+    return info
+
+
+def bag_files(bag: str | Path) -> tuple[Path, tuple[Path, ...]]:
+    """``(bag_dir, mcap files in order)`` for a bag directory or a single ``.mcap`` file."""
+    path = Path(bag)
+    if path.is_file():
+        if path.suffix != ".mcap":
+            raise BagError(f"bag '{path}': expected a directory or a .mcap file")
+        return path.parent, (path,)
+    if not path.is_dir():
+        raise BagError(f"bag '{path}': no such directory or file")
+    info = read_metadata_yaml(path)
+    if info and info.get("relative_file_paths"):
+        files = tuple(path / p for p in info["relative_file_paths"])
+        missing = [str(f) for f in files if not f.is_file()]
+        if not missing:
+            return path, files
+    files = tuple(sorted(path.glob("*.mcap"), key=_file_order))
+    if not files:
+        raise BagError(f"bag '{path}': expected *.mcap files, found none")
+    return path, files
+
+
+def _qos_from_channel(metadata: Mapping[str, str]) -> tuple[QosProfile, ...]:
+    text = metadata.get("offered_qos_profiles", "")
+    if not text:
+        return ()
+    try:
+        items = yaml.safe_load(text) or []
+        return tuple(QosProfile.from_dict(item) for item in items if isinstance(item, dict))
+    except (yaml.YAMLError, BagError, TypeError, ValueError):
+        return ()
+
+
+class BagReader:
+    """Iterate the messages of a bag, file by file, in log-time order.
+
+    Parameters
+    ----------
+    bag : str or Path
+        Bag directory or single ``.mcap`` file.
+
+    Raises
+    ------
+    BagError
+        If a file has no summary (writer killed; run ``structctl bag recover``).
+    """
+
+    def __init__(self, bag: str | Path) -> None:
+        self.bag_dir, self.files = bag_files(bag)
+        self._summaries = [self._summary(f) for f in self.files]
+
+    @staticmethod
+    def _summary(path: Path) -> Any:
+        try:
+            with open(path, "rb") as stream:
+                summary = make_reader(stream).get_summary()
+        except (McapError, OSError, ValueError, EOFError) as exc:
+            summary, reason = None, str(exc) or type(exc).__name__
+        else:
+            reason = "no summary section"
+        if summary is None or summary.statistics is None:
+            raise BagError(
+                f"bag file '{path}': expected a complete MCAP file with summary, {reason} "
+                "(was the writer killed? run 'structctl bag recover')"
+            )
+        return summary
+
+    def topics(self) -> dict[str, TopicSummary]:
+        """Topic name -> summary (counts summed over all files)."""
+        out: dict[str, TopicSummary] = {}
+        for summary in self._summaries:
+            counts = summary.statistics.channel_message_counts
+            for cid, channel in summary.channels.items():
+                schema = summary.schemas.get(channel.schema_id)
+                n = int(counts.get(cid, 0))
+                prev = out.get(channel.topic)
+                out[channel.topic] = TopicSummary(
+                    name=channel.topic,
+                    msg_type=schema.name if schema else "",
+                    message_count=n + (prev.message_count if prev else 0),
+                    serialization_format=channel.message_encoding,
+                    qos_profiles=prev.qos_profiles if prev else _qos_from_channel(channel.metadata),
+                )
+        return out
+
+    def info(self) -> BagInfo:
+        """Summary of the whole bag."""
+        stats = [s.statistics for s in self._summaries if s.statistics.message_count]
+        meta = read_metadata_yaml(self.bag_dir) if self.files[0].parent == self.bag_dir else None
+        return BagInfo(
+            path=self.bag_dir if len(self.files) > 1 or meta else self.files[0],
+            storage_identifier="mcap",
+            files=self.files,
+            size_bytes=sum(f.stat().st_size for f in self.files),
+            start_ns=min((s.message_start_time for s in stats), default=0),
+            end_ns=max((s.message_end_time for s in stats), default=0),
+            message_count=sum(s.message_count for s in stats),
+            topics=tuple(sorted(self.topics().values(), key=lambda t: t.name)),
+            ros_distro=str((meta or {}).get("ros_distro", "")),
+        )
+
+    def messages(self, *, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+        """Raw messages, optionally only of ``topics``, in log-time order per file."""
+        wanted = None if topics is None else set(topics)
+        for path in self.files:
+            with open(path, "rb") as stream:
+                reader = make_reader(stream)
+                for schema, channel, message in reader.iter_messages(
+                    topics=None if wanted is None else sorted(wanted), log_time_order=True
+                ):
+                    yield BagMessage(
+                        topic=channel.topic,
+                        msg_type=schema.name if schema else "",
+                        log_time_ns=message.log_time,
+                        publish_time_ns=message.publish_time,
+                        sequence=message.sequence,
+                        data=message.data,
+                    )
+
+    def decoded(self, *, topics: Iterable[str] | None = None) -> Iterator[tuple[BagMessage, Any]]:
+        """``(raw message, decoded message)`` pairs, decoded by ``mcap_ros2``."""
+        decoder = MessageDecoder()
+        for path in self.files:
+            with open(path, "rb") as stream:
+                reader = make_reader(stream)
+                for schema, channel, message in reader.iter_messages(
+                    topics=None if topics is None else sorted(set(topics)), log_time_order=True
+                ):
+                    raw = BagMessage(
+                        topic=channel.topic,
+                        msg_type=schema.name if schema else "",
+                        log_time_ns=message.log_time,
+                        publish_time_ns=message.publish_time,
+                        sequence=message.sequence,
+                        data=message.data,
+                    )
+                    yield raw, decoder.decode(schema, channel.message_encoding, message.data)
+
+
+class MessageDecoder:
+    """Decode CDR bytes given their MCAP schema (cached per schema text)."""
+
+    def __init__(self) -> None:
+        self._factory = DecoderFactory()
+        self._cache: dict[tuple[str, bytes], Callable[[bytes], Any]] = {}
+
+    def decode(self, schema: Any, message_encoding: str, data: bytes) -> Any:
+        if schema is None:
+            raise BagError("bag message: expected a schema to decode with, the channel has none")
+        key = (schema.name, bytes(schema.data))
+        fn = self._cache.get(key)
+        if fn is None:
+            fn = self._factory.decoder_for(message_encoding, schema)
+            if fn is None:
+                raise BagError(
+                    f"schema '{schema.name}': expected encoding ros2msg with cdr messages, "
+                    f"got {schema.encoding}/{message_encoding}"
+                )
+            self._factory = DecoderFactory()  # schema ids repeat across files
+            self._cache[key] = fn
+        return fn(data)
+
+
+def bag_info(bag: str | Path) -> BagInfo:
+    """Shortcut for ``BagReader(bag).info()``."""
+    return BagReader(bag).info()

@@ -1,0 +1,540 @@
+"""Pure-Python rosbag2-compatible MCAP writer (no rclpy).
+
+A bag is a directory ``<bag>/`` holding ``<bag>_0.mcap``, ``<bag>_1.mcap`` ... and
+``metadata.yaml`` (rosbag2 format version 9). Each MCAP file has profile ``ros2``,
+one ``ros2msg`` schema per message type, one ``cdr`` channel per topic with the
+``offered_qos_profiles`` / ``topic_type_hash`` channel metadata rosbag2 writes, and a
+``rosbag2`` metadata record holding the serialized bag metadata.
+
+Every finished chunk is handed to the operating system immediately, so a writer
+killed with SIGKILL loses at most the chunk it was filling (see
+:func:`structctl_ros.bag.recover.recover`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+from mcap.writer import CompressionType, Writer
+
+from structctl_ros.bag.msgdefs import message_definition, type_description_hash
+from structctl_ros.core.errors import BagError, describe
+
+ROS_DISTRO = "kilted"
+METADATA_VERSION = 9
+LIBRARY = "structctl_ros.bag.writer (rosbag2-compatible, mcap-python)"
+INFINITE_S = 9223372036
+INFINITE_NS = 854775807
+
+_COMPRESSION = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}
+_HISTORY = ("keep_last", "keep_all", "system_default", "unknown")
+_RELIABILITY = ("reliable", "best_effort", "system_default", "best_available", "unknown")
+_DURABILITY = ("volatile", "transient_local", "system_default", "best_available", "unknown")
+_LIVELINESS = (
+    "automatic", "manual_by_topic", "system_default", "best_available", "unknown",
+)
+
+
+@dataclass(frozen=True)
+class QosProfile:
+    """One offered QoS profile, in the vocabulary of rosbag2 metadata version 9.
+
+    Durations are ``(sec, nsec)``; the default ``(9223372036, 854775807)`` is
+    ``RMW_DURATION_INFINITE``.
+    """
+
+    history: str = "keep_last"
+    depth: int = 10
+    reliability: str = "reliable"
+    durability: str = "volatile"
+    deadline: tuple[int, int] = (INFINITE_S, INFINITE_NS)
+    lifespan: tuple[int, int] = (INFINITE_S, INFINITE_NS)
+    liveliness: str = "automatic"
+    liveliness_lease_duration: tuple[int, int] = (INFINITE_S, INFINITE_NS)
+    avoid_ros_namespace_conventions: bool = False
+
+    def __post_init__(self) -> None:
+        for name, allowed in (
+            ("history", _HISTORY), ("reliability", _RELIABILITY),
+            ("durability", _DURABILITY), ("liveliness", _LIVELINESS),
+        ):
+            value = getattr(self, name)
+            if value not in allowed:
+                raise BagError(
+                    f"qos '{name}': expected one of {', '.join(allowed)}, got {describe(value)}"
+                )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Mapping in the key order rosbag2 writes."""
+        def dur(value: tuple[int, int]) -> dict[str, int]:
+            return {"sec": int(value[0]), "nsec": int(value[1])}
+
+        return {
+            "history": self.history,
+            "depth": int(self.depth),
+            "reliability": self.reliability,
+            "durability": self.durability,
+            "deadline": dur(self.deadline),
+            "lifespan": dur(self.lifespan),
+            "liveliness": self.liveliness,
+            "liveliness_lease_duration": dur(self.liveliness_lease_duration),
+            "avoid_ros_namespace_conventions": bool(self.avoid_ros_namespace_conventions),
+        }
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, Any]) -> "QosProfile":
+        """Inverse of :meth:`to_dict` (unknown keys ignored, missing keys default)."""
+        kwargs: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            if f.name not in raw:
+                continue
+            value = raw[f.name]
+            if isinstance(value, Mapping):
+                value = (int(value.get("sec", 0)), int(value.get("nsec", 0)))
+            kwargs[f.name] = value
+        return cls(**kwargs)
+
+
+def qos_yaml(profiles: Iterable[QosProfile]) -> str:
+    """The ``offered_qos_profiles`` channel-metadata string (a YAML sequence)."""
+    items = [p.to_dict() for p in profiles]
+    if not items:
+        return ""
+    return yaml.safe_dump(items, default_flow_style=False, sort_keys=False).rstrip("\n")
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """A topic as registered in a bag."""
+
+    name: str
+    msg_type: str
+    qos_profiles: tuple[QosProfile, ...] = ()
+    type_description_hash: str = ""
+    serialization_format: str = "cdr"
+
+    def metadata_entry(self, count: int) -> dict[str, Any]:
+        """The ``topics_with_message_count`` entry of ``metadata.yaml``."""
+        return {
+            "topic_metadata": {
+                "name": self.name,
+                "type": self.msg_type,
+                "serialization_format": self.serialization_format,
+                "offered_qos_profiles": [p.to_dict() for p in self.qos_profiles],
+                "type_description_hash": self.type_description_hash,
+            },
+            "message_count": int(count),
+        }
+
+
+@dataclass(frozen=True)
+class FileStats:
+    """Per-file figures for ``metadata.yaml``."""
+
+    path: str
+    start_ns: int
+    end_ns: int
+    message_count: int
+
+    def metadata_entry(self) -> dict[str, Any]:
+        return {
+            "path": self.path,
+            "starting_time": {"nanoseconds_since_epoch": int(self.start_ns)},
+            "duration": {"nanoseconds": int(max(0, self.end_ns - self.start_ns))},
+            "message_count": int(self.message_count),
+        }
+
+
+@dataclass(frozen=True)
+class WriteSummary:
+    """What a closed :class:`BagWriter` wrote."""
+
+    bag_dir: Path
+    files: tuple[Path, ...]
+    topic_counts: Mapping[str, int]
+    message_count: int
+    start_ns: int
+    end_ns: int
+
+
+def bag_metadata(
+    *,
+    topics: Iterable[TopicSpec],
+    counts: Mapping[str, int],
+    files: Iterable[FileStats],
+    custom_data: Mapping[str, str] | None = None,
+) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping (metadata version 9).
+
+    Parameters
+    ----------
+    topics : iterable of TopicSpec
+        Registered topics, in registration order.
+    counts : mapping
+        Topic name -> number of messages.
+    files : iterable of FileStats
+        One entry per MCAP file, in order.
+    custom_data : mapping, optional
+        Free-form string pairs stored under ``custom_data``.
+    """
+    files = list(files)
+    with_msgs = [f for f in files if f.message_count > 0]
+    start = min((f.start_ns for f in with_msgs), default=0)
+    end = max((f.end_ns for f in with_msgs), default=0)
+    return {
+        "version": METADATA_VERSION,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": int(max(0, end - start))},
+        "starting_time": {"nanoseconds_since_epoch": int(start)},
+        "message_count": int(sum(f.message_count for f in files)),
+        "topics_with_message_count": [t.metadata_entry(counts.get(t.name, 0)) for t in topics],
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [f.path for f in files],
+        "files": [f.metadata_entry() for f in files],
+        "custom_data": {str(k): str(v) for k, v in (custom_data or {}).items()},
+        "ros_distro": ROS_DISTRO,
+    }
+
+
+def dump_yaml(data: Any) -> str:
+    """YAML text in block style, key order preserved."""
+    return yaml.safe_dump(data, default_flow_style=False, sort_keys=False)
+
+
+def write_metadata_file(bag_dir: Path, info: Mapping[str, Any]) -> Path:
+    """Atomically write ``<bag_dir>/metadata.yaml`` from a ``rosbag2_bagfile_information`` map."""
+    path = Path(bag_dir) / "metadata.yaml"
+    tmp = path.with_suffix(".yaml.tmp")
+    tmp.write_text(dump_yaml({"rosbag2_bagfile_information": dict(info)}), encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+class _FlushingFile:
+    """Binary file whose every write reaches the OS at once (survives SIGKILL)."""
+
+    def __init__(self, path: Path) -> None:
+        self._file = open(path, "wb", buffering=0)
+        self.size = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            written = self._file.write(view)
+            view = view[written:]
+        self.size += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.size
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class _OpenFile:
+    """One MCAP file being written."""
+
+    def __init__(self, path: Path, *, chunk_size: int, compression: CompressionType) -> None:
+        self.path = path
+        self.stream = _FlushingFile(path)
+        self.writer = Writer(self.stream, chunk_size=chunk_size, compression=compression)
+        self.writer.start(profile="ros2", library=LIBRARY)
+        self.schema_ids: dict[str, int] = {}
+        self.channel_ids: dict[str, int] = {}
+        self.start_ns: int | None = None
+        self.end_ns = 0
+        self.count = 0
+
+    def stats(self) -> FileStats:
+        start = self.start_ns if self.start_ns is not None else 0
+        return FileStats(self.path.name, start, self.end_ns if self.count else start, self.count)
+
+
+class BagWriter:
+    """Write serialized ROS 2 messages into a rosbag2-compatible MCAP bag directory.
+
+    Parameters
+    ----------
+    bag_dir : str or Path
+        Directory to create. Must not exist or be empty.
+    compression : {"none", "zstd", "lz4"}
+        MCAP chunk compression.
+    chunk_size_bytes : int
+        Uncompressed size at which a chunk is closed and written (and flushed).
+    max_bag_size_bytes : int
+        Start a new ``<bag>_<i>.mcap`` once the current file reaches this size
+        (0 = no limit). Granularity: one chunk.
+    max_bag_duration_s : float
+        Start a new file once a message's log time is this far past the file's
+        first message (0 = no limit).
+    custom_data : mapping, optional
+        Stored under ``custom_data`` in ``metadata.yaml``.
+
+    Notes
+    -----
+    ``metadata.yaml`` is rewritten whenever a file is finished and on :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        bag_dir: str | os.PathLike[str],
+        *,
+        compression: str = "none",
+        chunk_size_bytes: int = 1024 * 1024,
+        max_bag_size_bytes: int = 0,
+        max_bag_duration_s: float = 0.0,
+        custom_data: Mapping[str, str] | None = None,
+    ) -> None:
+        if compression not in _COMPRESSION:
+            raise BagError(
+                f"bag 'compression': expected one of {', '.join(_COMPRESSION)}, "
+                f"got {describe(compression)}"
+            )
+        for name, value in (
+            ("chunk_size_bytes", chunk_size_bytes),
+            ("max_bag_size_bytes", max_bag_size_bytes),
+            ("max_bag_duration_s", max_bag_duration_s),
+        ):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+                raise BagError(f"bag '{name}': expected a number >= 0, got {describe(value)}")
+        if chunk_size_bytes < 1:
+            raise BagError(f"bag 'chunk_size_bytes': expected >= 1, got {chunk_size_bytes}")
+        self.bag_dir = Path(bag_dir)
+        if self.bag_dir.exists() and (not self.bag_dir.is_dir() or any(self.bag_dir.iterdir())):
+            raise BagError(
+                f"bag directory '{self.bag_dir}': expected a new or empty directory, "
+                "it already exists with content"
+            )
+        self.bag_dir.mkdir(parents=True, exist_ok=True)
+        self.name = self.bag_dir.resolve().name
+        self._compression = _COMPRESSION[compression]
+        self._compression_name = compression
+        self._chunk_size = int(chunk_size_bytes)
+        self._max_size = int(max_bag_size_bytes)
+        self._max_duration_ns = int(float(max_bag_duration_s) * 1e9)
+        self._custom = dict(custom_data or {})
+        self._custom.setdefault("mcap_chunk_compression", compression)
+        self._topics: dict[str, TopicSpec] = {}
+        self._definitions: dict[str, str] = {}
+        self._counts: dict[str, int] = {}
+        self._done: list[FileStats] = []
+        self._paths: list[Path] = []
+        self._file: _OpenFile | None = None
+        self._closed = False
+        self._open_next_file()
+        self._write_metadata()
+
+    # ------------------------------------------------------------------ topics
+    def add_topic(
+        self,
+        name: str,
+        msg_type: str,
+        *,
+        qos_profiles: Iterable[QosProfile] = (),
+        type_hash: str | None = None,
+        message_definition_text: str | None = None,
+    ) -> None:
+        """Register a topic (idempotent for the same type).
+
+        Parameters
+        ----------
+        name : str
+            Topic name, e.g. ``"/sensors"``.
+        msg_type : str
+            ``pkg/msg/Type``.
+        qos_profiles : iterable of QosProfile
+            Offered QoS profiles of the publishers.
+        type_hash : str, optional
+            RIHS01 type hash; looked up from the ament index when omitted.
+        message_definition_text : str, optional
+            Full schema text; built by :func:`message_definition` when omitted.
+        """
+        self._check_open()
+        if name in self._topics:
+            if self._topics[name].msg_type != msg_type:
+                raise BagError(
+                    f"topic '{name}': already registered with type "
+                    f"{self._topics[name].msg_type}, got {msg_type}"
+                )
+            return
+        if msg_type not in self._definitions:
+            self._definitions[msg_type] = (
+                message_definition_text
+                if message_definition_text is not None
+                else message_definition(msg_type)
+            )
+        spec = TopicSpec(
+            name=name,
+            msg_type=msg_type,
+            qos_profiles=tuple(qos_profiles),
+            type_description_hash=(
+                type_hash if type_hash is not None else type_description_hash(msg_type)
+            ),
+        )
+        self._topics[name] = spec
+        self._counts[name] = 0
+        self._register(spec)
+
+    @property
+    def topics(self) -> Mapping[str, TopicSpec]:
+        """Registered topics by name."""
+        return dict(self._topics)
+
+    @property
+    def counts(self) -> Mapping[str, int]:
+        """Messages written per topic so far."""
+        return dict(self._counts)
+
+    # ---------------------------------------------------------------- messages
+    def write(
+        self,
+        topic: str,
+        data: bytes,
+        *,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+        sequence: int = 0,
+    ) -> None:
+        """Append one serialized (CDR) message.
+
+        Parameters
+        ----------
+        topic : str
+            A topic registered with :meth:`add_topic`.
+        data : bytes
+            The message as serialized by rclpy.
+        log_time_ns : int
+            Receive time, nanoseconds since the epoch.
+        publish_time_ns : int, optional
+            Publish time (defaults to ``log_time_ns``).
+        sequence : int
+            Optional publisher sequence number.
+        """
+        self._check_open()
+        if topic not in self._topics:
+            raise BagError(f"topic '{topic}': not registered (call add_topic first)")
+        log_time_ns = int(log_time_ns)
+        self._maybe_split(log_time_ns)
+        f = self._file
+        assert f is not None
+        f.writer.add_message(
+            channel_id=f.channel_ids[topic],
+            log_time=log_time_ns,
+            data=bytes(data),
+            publish_time=int(publish_time_ns if publish_time_ns is not None else log_time_ns),
+            sequence=int(sequence) & 0xFFFFFFFF,
+        )
+        if f.start_ns is None or log_time_ns < f.start_ns:
+            f.start_ns = log_time_ns
+        f.end_ns = max(f.end_ns, log_time_ns)
+        f.count += 1
+        self._counts[topic] += 1
+
+    def flush(self) -> None:
+        """Close the current chunk and push it to disk."""
+        self._check_open()
+        assert self._file is not None
+        self._file.writer.flush()
+
+    def close(self) -> WriteSummary:
+        """Finish the current file, write ``metadata.yaml``; idempotent."""
+        if not self._closed:
+            self._finish_file()
+            self._closed = True
+            self._write_metadata()
+        files = [f for f in self._done]
+        start = min((f.start_ns for f in files if f.message_count), default=0)
+        end = max((f.end_ns for f in files if f.message_count), default=0)
+        return WriteSummary(
+            bag_dir=self.bag_dir,
+            files=tuple(self._paths),
+            topic_counts=dict(self._counts),
+            message_count=sum(self._counts.values()),
+            start_ns=start,
+            end_ns=end,
+        )
+
+    def __enter__(self) -> "BagWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- internals
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f"bag '{self.bag_dir}': writer is closed")
+
+    def _open_next_file(self) -> None:
+        path = self.bag_dir / f"{self.name}_{len(self._paths)}.mcap"
+        self._file = _OpenFile(path, chunk_size=self._chunk_size, compression=self._compression)
+        self._paths.append(path)
+        for spec in self._topics.values():
+            self._register(spec)
+
+    def _register(self, spec: TopicSpec) -> None:
+        f = self._file
+        assert f is not None
+        if spec.msg_type not in f.schema_ids:
+            f.schema_ids[spec.msg_type] = f.writer.register_schema(
+                name=spec.msg_type,
+                encoding="ros2msg",
+                data=self._definitions[spec.msg_type].encode("utf-8"),
+            )
+        metadata = {"offered_qos_profiles": qos_yaml(spec.qos_profiles)}
+        if spec.type_description_hash:
+            metadata["topic_type_hash"] = spec.type_description_hash
+        f.channel_ids[spec.name] = f.writer.register_channel(
+            topic=spec.name,
+            message_encoding=spec.serialization_format,
+            schema_id=f.schema_ids[spec.msg_type],
+            metadata=metadata,
+        )
+
+    def _maybe_split(self, log_time_ns: int) -> None:
+        f = self._file
+        assert f is not None
+        if f.count == 0:
+            return
+        too_big = self._max_size > 0 and f.stream.size >= self._max_size
+        too_long = (
+            self._max_duration_ns > 0
+            and f.start_ns is not None
+            and log_time_ns - f.start_ns >= self._max_duration_ns
+        )
+        if too_big or too_long:
+            self._finish_file()
+            self._open_next_file()
+            self._write_metadata()
+
+    def _finish_file(self) -> None:
+        f = self._file
+        assert f is not None
+        stats = f.stats()
+        info = self._info(extra=[stats])
+        f.writer.add_metadata("rosbag2", {"serialized_metadata": dump_yaml(info)})
+        f.writer.finish()
+        f.stream.close()
+        self._done.append(stats)
+        self._file = None
+
+    def _info(self, *, extra: list[FileStats] | None = None) -> dict[str, Any]:
+        files = list(self._done) + list(extra or [])
+        if self._file is not None and not extra:
+            files.append(self._file.stats())
+        return bag_metadata(
+            topics=self._topics.values(), counts=self._counts, files=files,
+            custom_data=self._custom,
+        )
+
+    def _write_metadata(self) -> None:
+        write_metadata_file(self.bag_dir, self._info())
