@@ -226,25 +226,20 @@ def ground_acceleration(d: Mapping, *, dt_s: float, n_steps: int, rng: np.random
         gm = gm_mod.resample(gm, dt_s)
         if d["pga_m_s2"] is not None:
             gm = gm_mod.scale_to_pga(gm, d["pga_m_s2"])
-        acc = np.asarray(_acceleration(gm), dtype=float)
+        acc = np.asarray(gm.acceleration_m_s2, dtype=float)
     scale = 1.0 if d["scale"] is None else d["scale"]
     return scale * acc
 
 
-def _acceleration(gm) -> np.ndarray:
-    for attr in ("acceleration_m_s2", "accel_m_s2", "acceleration"):
-        if hasattr(gm, attr):
-            return getattr(gm, attr)
-    return gm
-
-
 def _stochastic(gm_mod, d: Mapping, *, dt_s: float, n_steps: int, rng: np.random.Generator):
-    keys = ("s0_m2_s3", "omega_g_rad_s", "zeta_g") + (("omega_f_rad_s", "zeta_f")
+    keys = ("S0_m2_s3", "omega_g_rad_s", "zeta_g") + (("omega_f_rad_s", "zeta_f")
                                                       if d["record"] == "clough_penzien" else ())
     kwargs = {k: d[k] for k in keys if d[k] is not None}
+    if d["envelope"] == "amin_ang":
+        kwargs["envelope"] = gm_mod.amin_ang_envelope
     duration = d["duration_s"] if d["duration_s"] is not None else n_steps * dt_s - d["start_s"]
     fn = getattr(gm_mod, d["record"])
-    return fn(duration_s=duration, dt_s=dt_s, rng=rng, **kwargs)
+    return fn(duration_s=duration, dt_s=dt_s, seed=int(rng.integers(0, 2 ** 63 - 1)), **kwargs)
 
 
 def disturbance_signals(entries, *, dt_s: float, n_steps: int, seed: int,

@@ -1,0 +1,39 @@
+# Default demo scenario (`make demo`): 10-story shear building under the 1940 El Centro
+# N-S record, three active tendons/actuators on the lower floors, noisy displacement and
+# velocity sensors, Kalman-Bucy estimator + LQR.
+#   m = 3.6e5 kg per floor, k = 6.5e8 N/m per story
+#   -> w_1 = 2 sqrt(k/m) sin(pi / 42) = 6.35 rad/s (1.01 Hz), 2 % modal damping.
+name: ten_story_el_centro
+description: "10-story shear building, El Centro 1940 N-S, 3 actuators, Kalman-Bucy + LQR"
+structure:
+  type: shear_building
+  floors: 10
+  mass_kg: 3.6e5
+  stiffness_n_m: 6.5e8
+damping:
+  type: modal
+  ratio: 0.02
+model:
+  coordinates: physical
+actuators:
+  - {name: act1, dof: 0, limit_n: 2.0e6}
+  - {name: act2, dof: 1, limit_n: 2.0e6}
+  - {name: act3, dof: 2, limit_n: 2.0e6}
+sensors:
+  - {name: d1, dof: 0, kind: displacement, noise_std: 1.0e-4}
+  - {name: d5, dof: 4, kind: displacement, noise_std: 1.0e-4}
+  - {name: d10, dof: 9, kind: displacement, noise_std: 1.0e-4}
+  - {name: v10, dof: 9, kind: velocity, noise_std: 1.0e-3}
+disturbance:
+  type: ground_motion
+  record: el_centro_1940
+  scale: 1.0
+  start_s: 0.0
+simulation:
+  rate_hz: 1000
+  duration_s: 30.0
+  seed: 7
+controller:
+  method: lqr
+estimator:
+  method: kalman_bucy

@@ -1,0 +1,181 @@
+"""Offline reference closed loop: the very same calls, in the same order, as the live nodes.
+
+Per sample ``k`` (``t_k = k dt_s``, ``u_{-1} = 0``)::
+
+    y_k    = plant.output(u_{k-1}, w_k) + v_k
+    xhat_k = estimator.update(t_k, y_k, u_{k-1})          # if the design has an estimator
+    u_k    = saturation(law.update(t_k, xhat_k or y_k))
+    plant.step(u_k, w_k)
+
+The live ROS loop must reproduce this to 1e-9, so nothing here depends on wall time
+and nothing is randomized beyond the scenario's precomputed ``w`` and ``v``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError, SimulationError
+from .simulate import DiscretePlant
+
+__all__ = ["ClosedLoopResult", "simulate_closed_loop", "physical_displacement", "runtime_for"]
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopResult:
+    """Sampled response of a (closed- or open-loop) run.
+
+    Attributes
+    ----------
+    t_s : (N,) ndarray
+        Sample times ``k dt_s``.
+    x : (N + 1, ns) ndarray
+        Plant states ``x_0 .. x_N``.
+    y : (N, p) ndarray
+        Measurements ``y_k`` including sensor noise.
+    u : (N, m) ndarray
+        Applied (saturated) commands ``u_k``, held over ``[t_k, t_{k+1})``.
+    xhat : (N, ns_design) ndarray or None
+        Estimates ``xhat_k``; None without an estimator.
+    displacement : (N, n_dof) ndarray
+        Physical ``q(t_k)`` (``Phi eta`` for modal models).
+    peak_abs : (n_dof,) ndarray
+        ``max_k |q_i(t_k)|``.
+    rms : (n_dof,) ndarray
+        ``sqrt(mean_k q_i(t_k)^2)``.
+    dof_names : tuple of str
+    law : str
+        Name of the control law (``"none"`` when uncontrolled).
+    """
+
+    t_s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    xhat: np.ndarray | None
+    displacement: np.ndarray
+    peak_abs: np.ndarray
+    rms: np.ndarray
+    dof_names: tuple = ()
+    law: str = "none"
+
+    @property
+    def peak_u(self) -> np.ndarray:
+        """(m,) ``max_k |u_k|`` per actuator (zeros if there are none)."""
+        return np.max(np.abs(self.u), axis=0) if self.u.size else np.zeros(self.u.shape[1])
+
+    def summary_against(self, uncontrolled: "ClosedLoopResult") -> dict:
+        """Peak and RMS reductions relative to an uncontrolled run of the same scenario.
+
+        Returns
+        -------
+        dict
+            ``peak_ratio`` / ``rms_ratio``: per DOF (list, controlled / uncontrolled; nan where
+            the uncontrolled value is 0); ``max_peak_ratio`` / ``max_rms_ratio``: ratio of the
+            largest controlled to the largest uncontrolled value over all DOFs;
+            ``peak_reduction_pct`` / ``rms_reduction_pct``: ``100 (1 - max ratio)``;
+            ``peak_u_n``: per actuator peak command; ``dof_names``.
+        """
+        if uncontrolled.peak_abs.shape != self.peak_abs.shape:
+            raise SimulationError(f"summary_against: expected a run with {self.peak_abs.size} DOFs, "
+                                  f"got {uncontrolled.peak_abs.size}")
+
+        def ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return np.where(b > 0, a / np.where(b > 0, b, 1.0), np.nan)
+
+        max_peak = float(np.max(self.peak_abs)) / float(np.max(uncontrolled.peak_abs) or np.nan)
+        max_rms = float(np.max(self.rms)) / float(np.max(uncontrolled.rms) or np.nan)
+        return {
+            "dof_names": list(self.dof_names),
+            "peak_ratio": ratio(self.peak_abs, uncontrolled.peak_abs).tolist(),
+            "rms_ratio": ratio(self.rms, uncontrolled.rms).tolist(),
+            "max_peak_ratio": max_peak,
+            "max_rms_ratio": max_rms,
+            "peak_reduction_pct": 100.0 * (1.0 - max_peak),
+            "rms_reduction_pct": 100.0 * (1.0 - max_rms),
+            "peak_u_n": self.peak_u.tolist(),
+        }
+
+
+def physical_displacement(scenario, x: np.ndarray) -> np.ndarray:
+    """(N, n_dof) physical displacements of states ``x`` (N, ns) of ``scenario.discrete``."""
+    n_pos = scenario.discrete.n_states // 2
+    pos = np.asarray(x)[:, :n_pos]
+    basis = scenario.discrete.basis
+    if scenario.discrete.coordinates == "modal":
+        return pos @ np.asarray(basis.shapes).T
+    return pos.copy()
+
+
+def runtime_for(scenario, design, law: str | None):
+    """``(estimator | None, law, saturation)`` runtime objects of ``design`` (control.runtime)."""
+    from .control import runtime
+
+    estimator = runtime.build_estimator(design)
+    control_law = runtime.build_law(design, law)
+    saturation = runtime.Saturation(scenario.saturation_n)
+    return estimator, control_law, saturation
+
+
+def simulate_closed_loop(scenario, design=None, *, law: str | None = None,
+                         n_steps: int | None = None) -> ClosedLoopResult:
+    """Run ``scenario`` with ``design`` (None: uncontrolled, ``u = 0``).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    design : control Design, optional
+    law : str, optional
+        Name of the law inside the design (its default if omitted).
+    n_steps : int, optional
+        At most ``scenario.n_steps`` samples (default: all).
+
+    Returns
+    -------
+    ClosedLoopResult
+    """
+    total = scenario.n_steps
+    n = total if n_steps is None else n_steps
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= total:
+        raise ConfigError("n_steps", f"{n!r} is outside 1..{total}", source="argument")
+    n = int(n)
+    dss = scenario.discrete
+    m, p = dss.n_inputs, dss.n_outputs
+    plant = DiscretePlant(dss)
+    if design is None:
+        estimator, control_law, saturation = None, None, None
+    else:
+        estimator, control_law, saturation = runtime_for(scenario, design, law)
+    if estimator is not None:
+        estimator.reset()
+    w, v = scenario.disturbance, scenario.sensor_noise
+    x = np.empty((n + 1, dss.n_states))
+    y = np.empty((n, p))
+    u = np.zeros((n, m))
+    xhat = None if estimator is None else np.empty((n, estimator.n_states))
+    x[0] = plant.state
+    u_prev = np.zeros(m)
+    for k in range(n):
+        t_k = k * scenario.dt_s
+        y[k] = plant.output(u_prev, w[k]) + v[k]
+        if control_law is not None:
+            if estimator is not None:
+                xhat[k] = estimator.update(t_k, y[k], u_prev)
+                signal = xhat[k]
+            else:
+                signal = y[k]
+            u[k] = saturation(control_law.update(t_k, signal))
+        plant.step(u[k], w[k])
+        x[k + 1] = plant.state
+        u_prev = u[k].copy()
+    disp = physical_displacement(scenario, x[:-1])
+    for arr in (x, y, u, disp) + (() if xhat is None else (xhat,)):
+        arr.setflags(write=False)
+    return ClosedLoopResult(
+        t_s=np.arange(n) * scenario.dt_s, x=x, y=y, u=u, xhat=xhat, displacement=disp,
+        peak_abs=np.max(np.abs(disp), axis=0), rms=np.sqrt(np.mean(disp ** 2, axis=0)),
+        dof_names=tuple(scenario.structure.dof_names),
+        law="none" if control_law is None else str(getattr(control_law, "name", law or "")),
+    )
