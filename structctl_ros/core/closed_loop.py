@@ -110,12 +110,17 @@ def physical_displacement(scenario, x: np.ndarray) -> np.ndarray:
 
 
 def runtime_for(scenario, design, law: str | None):
-    """``(estimator | None, law, saturation)`` runtime objects of ``design`` (control.runtime)."""
+    """``(estimator | None, law, saturation)`` runtime objects of ``design`` (control.runtime).
+
+    The law clips to the design's ``input_limits`` itself; ``saturation`` is the
+    scenario's physical actuator limit (``actuators[i].limit_n``) applied on top (a
+    no-op when the design was made with the same limits).
+    """
     from .control import runtime
 
     estimator = runtime.build_estimator(design)
     control_law = runtime.build_law(design, law)
-    saturation = runtime.Saturation(scenario.saturation_n)
+    saturation = runtime.Saturation(scenario.saturation_n, n_inputs=scenario.discrete.n_inputs)
     return estimator, control_law, saturation
 
 
@@ -166,7 +171,8 @@ def simulate_closed_loop(scenario, design=None, *, law: str | None = None,
                 signal = xhat[k]
             else:
                 signal = y[k]
-            u[k] = saturation(control_law.update(t_k, signal))
+            u[k] = control_law.update(t_k, signal)
+            saturation.apply(u[k])
         plant.step(u[k], w[k])
         x[k + 1] = plant.state
         u_prev = u[k].copy()
