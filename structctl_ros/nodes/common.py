@@ -1,0 +1,715 @@
+"""Shared machinery of the structctl_ros lifecycle nodes.
+
+Contents: QoS profiles, message <-> array conversion with validation and drop
+counters, timing statistics on preallocated ring buffers, the per-node
+``/diagnostics`` publisher, the lifecycle base class :class:`StructNode` and the
+process entry point :func:`main`.
+
+QoS profiles
+------------
+``SENSOR_QOS`` (``sensors``, ``applied``, ``command``, ``command_array``, ``estimate``, ``truth``)
+    RELIABLE, KEEP_LAST, depth ``qos_depth`` (default 100, at least 10), VOLATILE.
+    Reliable because every sample matters: the recorder must store every sample of
+    the run (a best-effort sample dropped by DDS under load is simply gone), and in
+    lockstep the plant waits for the command answering ``y_k`` before it steps --
+    a single lost ``sensors``, ``estimate`` or ``command`` message would stall the
+    chain until ``lockstep_timeout_s`` and force a zero command. The depth of 100
+    (0.1 s at 1 kHz) lets a briefly descheduled subscriber catch up instead of
+    having reliable history overwritten. Volatile: a late-joining node must not act
+    on stale samples. ``qos_reliability: best_effort`` is accepted for real-time
+    experiments with hardware-like lossy links (never use it with lockstep).
+``DIAGNOSTICS_QOS`` (``/diagnostics``)
+    RELIABLE, KEEP_LAST depth 10, VOLATILE (the usual ``diagnostic_aggregator`` profile).
+``CLOCK_QOS`` (``/clock``, lockstep only)
+    RELIABLE, KEEP_LAST depth 10, VOLATILE: every simulated time step is delivered.
+``LATCHED_QOS`` (``plant_done``, ``structctl/ready``)
+    RELIABLE, KEEP_LAST depth 1, TRANSIENT_LOCAL: a late subscriber still learns that
+    the plant is done / a node is ready.
+
+Sampling and stamps
+-------------------
+Stamps carry the *sample time* ``t_k = k dt`` of the scenario (from 0), in both
+real-time and lockstep modes. A command carries the stamp of the measurement it
+answers, so the plant measures the sensor-to-command latency as wall time of the
+command's arrival minus wall time at which that sample was published.
+"""
+from __future__ import annotations
+
+import argparse
+import array
+import json
+import math
+import os
+import sys
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from structctl_ros.core.errors import ConfigError, StructCtlError
+
+DROP_REASONS = ("non_finite", "wrong_length", "unknown_name", "stale_stamp", "future_stamp")
+NS_PER_S = 1_000_000_000
+
+
+# --------------------------------------------------------------------------------------
+# QoS
+# --------------------------------------------------------------------------------------
+def sensor_qos(depth: int = 100, reliability: str = "reliable"):
+    """QoS of the data topics (see the module docstring)."""
+    rel = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+    if reliability not in rel:
+        raise ConfigError("qos_reliability", f"expected 'reliable' or 'best_effort', got {reliability!r}",
+                          source="parameter")
+    if int(depth) < 10:
+        raise ConfigError("qos_depth", f"expected >= 10, got {depth}", source="parameter")
+    return QoSProfile(reliability=rel[reliability], history=HistoryPolicy.KEEP_LAST,
+                      depth=int(depth), durability=DurabilityPolicy.VOLATILE)
+
+
+def diagnostics_qos():
+    """QoS of ``/diagnostics``: reliable, keep_last 10, volatile."""
+    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      depth=10, durability=DurabilityPolicy.VOLATILE)
+
+
+def clock_qos():
+    """QoS of ``/clock`` in lockstep: reliable, keep_last 10, volatile."""
+    return diagnostics_qos()
+
+
+def latched_qos():
+    """QoS of ``plant_done`` / ``structctl/ready``: reliable, keep_last 1, transient_local."""
+    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+# --------------------------------------------------------------------------------------
+# stamps
+# --------------------------------------------------------------------------------------
+def stamp_to_ns(stamp) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds."""
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def set_stamp(stamp, ns: int) -> None:
+    """Write integer nanoseconds ``ns`` (>= 0) into a builtin_interfaces/Time."""
+    stamp.sec, stamp.nanosec = divmod(int(ns), NS_PER_S)
+
+
+def sample_stamp_ns(k: int, dt_s: float) -> int:
+    """Stamp of sample ``k``: ``round(k dt_s 1e9)`` nanoseconds (exact key for matching)."""
+    return int(round(k * dt_s * NS_PER_S))
+
+
+# --------------------------------------------------------------------------------------
+# message <-> array
+# --------------------------------------------------------------------------------------
+class DropCounter:
+    """Counts dropped messages per reason (:data:`DROP_REASONS`)."""
+
+    def __init__(self) -> None:
+        self.counts = {reason: 0 for reason in DROP_REASONS}
+
+    def drop(self, reason: str) -> None:
+        self.counts[reason] += 1
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def as_dict(self, prefix: str = "dropped_") -> dict[str, int]:
+        out = {f"{prefix}{k}": v for k, v in self.counts.items()}
+        out[f"{prefix}total"] = self.total
+        return out
+
+
+class ChannelDecoder:
+    """Validate a JointState-like message and extract one field as an array.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Expected channel names, in the order of the returned array.
+    field : {"position", "velocity", "effort"}
+        Message field holding the values.
+    counter : DropCounter
+        Shared drop counter of the node.
+
+    Notes
+    -----
+    The message names must be the expected list in order (fast path), or a
+    permutation of it (values are re-ordered by name); an empty name list is
+    accepted as positional. A name that is not expected -> ``unknown_name``; a value
+    count different from the expected count (or from the name count) ->
+    ``wrong_length``; any NaN/inf -> ``non_finite``; a stamp not newer than the last
+    accepted one -> ``stale_stamp``; a stamp later than ``now_ns`` (when given) ->
+    ``future_stamp``.
+    """
+
+    def __init__(self, names: Sequence[str], *, field: str, counter: DropCounter) -> None:
+        self.names = tuple(str(n) for n in names)
+        self.field = field
+        self.counter = counter
+        self._index = {n: i for i, n in enumerate(self.names)}
+        self._perm_cache: dict[tuple[str, ...], np.ndarray] = {}
+        self.last_stamp_ns: int | None = None
+        self.accepted = 0
+
+    def reset(self) -> None:
+        self.last_stamp_ns = None
+
+    def _permutation(self, msg_names: tuple[str, ...]) -> np.ndarray | None:
+        perm = self._perm_cache.get(msg_names)
+        if perm is None:
+            if any(n not in self._index for n in msg_names):
+                return None
+            if len(set(msg_names)) != len(msg_names):
+                return None
+            perm = np.array([self._index[n] for n in msg_names], dtype=np.intp)
+            if len(self._perm_cache) < 16:
+                self._perm_cache[msg_names] = perm
+        return perm
+
+    def decode(self, msg, *, now_ns: int | None = None) -> tuple[int, np.ndarray] | None:
+        """Return ``(stamp_ns, values)`` (a fresh float64 array) or None (counted)."""
+        raw = getattr(msg, self.field)
+        n_expected = len(self.names)
+        msg_names = msg.name
+        if len(raw) != n_expected:
+            self.counter.drop("wrong_length")
+            return None
+        values = np.array(raw, dtype=np.float64)
+        if len(msg_names) and tuple(msg_names) != self.names:
+            key = tuple(msg_names)
+            if len(key) != n_expected:
+                self.counter.drop("wrong_length")
+                return None
+            perm = self._permutation(key)
+            if perm is None:
+                self.counter.drop("unknown_name")
+                return None
+            ordered = np.empty_like(values)
+            ordered[perm] = values
+            values = ordered
+        if not np.all(np.isfinite(values)):
+            self.counter.drop("non_finite")
+            return None
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self.last_stamp_ns is not None and stamp <= self.last_stamp_ns:
+            self.counter.drop("stale_stamp")
+            return None
+        if now_ns is not None and stamp > now_ns:
+            self.counter.drop("future_stamp")
+            return None
+        self.last_stamp_ns = stamp
+        self.accepted += 1
+        return stamp, values
+
+
+class JointStateEncoder:
+    """Fill a reusable JointState with fixed names and one value field."""
+
+    def __init__(self, names: Sequence[str], *, field: str) -> None:
+        self.msg = JointState()
+        self.msg.name = [str(n) for n in names]
+        self.field = field
+
+    def encode(self, stamp_ns: int, values: np.ndarray):
+        set_stamp(self.msg.header.stamp, stamp_ns)
+        setattr(self.msg, self.field,
+                array.array("d", np.ascontiguousarray(values, dtype=np.float64).tobytes()))
+        return self.msg
+
+
+# --------------------------------------------------------------------------------------
+# timing statistics
+# --------------------------------------------------------------------------------------
+class RingStats:
+    """Preallocated ring buffer of the last ``capacity`` samples plus all-time count/max."""
+
+    def __init__(self, capacity: int = 8192) -> None:
+        self._buf = np.zeros(int(capacity))
+        self._i = 0
+        self.count = 0
+        self.max_all = -math.inf
+
+    def add(self, value: float) -> None:
+        self._buf[self._i] = value
+        self._i = (self._i + 1) % self._buf.size
+        self.count += 1
+        if value > self.max_all:
+            self.max_all = value
+
+    def window(self) -> np.ndarray:
+        return self._buf[: min(self.count, self._buf.size)]
+
+    def summary(self, prefix: str, *, scale: float = 1.0) -> dict[str, float]:
+        """mean/std/p50/p99 over the window, max over the whole run (NaN when empty)."""
+        w = self.window()
+        if w.size == 0:
+            nan = float("nan")
+            return {f"{prefix}_{k}": nan for k in ("mean", "std", "p50", "p99", "max")} | {
+                f"{prefix}_count": 0}
+        p50, p99 = np.percentile(w, [50.0, 99.0])
+        return {f"{prefix}_mean": float(w.mean()) * scale, f"{prefix}_std": float(w.std()) * scale,
+                f"{prefix}_p50": float(p50) * scale, f"{prefix}_p99": float(p99) * scale,
+                f"{prefix}_max": float(self.max_all) * scale, f"{prefix}_count": int(self.count)}
+
+
+class LoopTiming:
+    """Period, deadline, latency and compute-time statistics of one node loop.
+
+    Parameters
+    ----------
+    period_s : float
+        Nominal loop period (0 if the loop is event driven).
+    deadline_factor : float
+        A tick whose period exceeds ``deadline_factor * period_s`` is a deadline miss.
+    """
+
+    def __init__(self, period_s: float, *, capacity: int = 8192, deadline_factor: float = 1.5) -> None:
+        self.period_s = float(period_s)
+        self.deadline_factor = float(deadline_factor)
+        self.period = RingStats(capacity)
+        self.latency = RingStats(capacity)
+        self.compute = RingStats(capacity)
+        self.deadline_misses = 0
+        self._last_tick_ns: int | None = None
+
+    def tick(self, now_ns: int) -> None:
+        if self._last_tick_ns is not None:
+            dt = (now_ns - self._last_tick_ns) / NS_PER_S
+            self.period.add(dt)
+            if self.period_s > 0 and dt > self.deadline_factor * self.period_s:
+                self.deadline_misses += 1
+        self._last_tick_ns = now_ns
+
+    def as_dict(self) -> dict[str, float]:
+        out: dict[str, Any] = {}
+        out |= self.period.summary("period_s")
+        out |= self.latency.summary("latency_s")
+        out |= self.compute.summary("compute_s")
+        out["deadline_misses"] = self.deadline_misses
+        out["nominal_period_s"] = self.period_s
+        return out
+
+
+# --------------------------------------------------------------------------------------
+# parameters
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ParamSpec:
+    """One ROS parameter: name, default (fixes the type) and description."""
+
+    name: str
+    default: Any
+    description: str
+
+
+COMMON_PARAMETERS = (
+    ParamSpec("config_file", "", "scenario YAML (structctl_ros config)"),
+    ParamSpec("design_file", "", "design artifact JSON (structctl design)"),
+    ParamSpec("rate_hz", 0.0, "sample rate; 0 = from the config; must equal the config's rate"),
+    ParamSpec("lockstep", False, "deterministic lockstep with the plant (/clock = sample time)"),
+    ParamSpec("run_dir", "", "directory for <node>.json final statistics (empty = none)"),
+    ParamSpec("qos_depth", 100, "KEEP_LAST depth of the data topics (>= 10)"),
+    ParamSpec("qos_reliability", "reliable", "data topics: reliable | best_effort"),
+    ParamSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status"),
+    ParamSpec("sensors_topic", "sensors", "JointState: sensor readings (position)"),
+    ParamSpec("applied_topic", "applied", "JointState: force applied over the interval ending at stamp"),
+    ParamSpec("command_topic", "command", "JointState: actuator command (effort)"),
+    ParamSpec("estimate_topic", "estimate", "JointState: state estimate (position)"),
+    ParamSpec("ready_topic", "/structctl/ready", "latched std_msgs/String: name of a node ready to run"),
+    ParamSpec("done_topic", "plant_done", "latched std_msgs/Bool: the plant finished the run"),
+)
+
+
+def _param_type_name(value: Any) -> str:
+    return {bool: "bool", int: "int", float: "double", str: "string"}.get(type(value), type(value).__name__)
+
+
+def format_usage(node_name: str, description: str, params: Iterable[ParamSpec]) -> str:
+    """The ``--help`` text of a node (no ROS needed)."""
+    lines = [
+        f"usage: python -m structctl_ros.nodes.{node_name} [--autostart] [--ros-args ...]",
+        "",
+        description,
+        "",
+        "options:",
+        "  -h, --help     show this help and exit (does not start ROS)",
+        "  --autostart    configure and activate the node itself (no lifecycle manager)",
+        "  --ros-args     ROS arguments, e.g. --params-file FILE, -p name:=value, -r from:=to",
+        "",
+        "parameters (ros__parameters):",
+    ]
+    for spec in params:
+        lines.append(f"  {spec.name} ({_param_type_name(spec.default)}, default {spec.default!r})")
+        lines.append(f"      {spec.description}")
+    return "\n".join(lines)
+
+
+def require_file(field: str, path: str, what: str) -> Path:
+    """Path of an existing file given by parameter ``field``, else ConfigError."""
+    if not path:
+        raise ConfigError(field, f"is empty; expected the path of {what}", source="parameter")
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(field, f"file '{path}' does not exist (expected {what})", source="parameter")
+    return p
+
+
+def check_rate(rate_hz: float, dt_s: float) -> float:
+    """Validate parameter ``rate_hz`` against the scenario sample time; returns the rate."""
+    config_rate = 1.0 / dt_s
+    if not math.isfinite(rate_hz) or rate_hz < 0:
+        raise ConfigError("rate_hz", f"expected 0 (= config) or a positive rate, got {rate_hz}",
+                          source="parameter")
+    if rate_hz == 0.0:
+        return config_rate
+    if abs(rate_hz - config_rate) > 1e-9 * config_rate:
+        raise ConfigError("rate_hz", f"{rate_hz} Hz does not match the sample rate {config_rate:g} Hz "
+                          "of the config (the discrete plant and the design are built for it)",
+                          source="parameter")
+    return config_rate
+
+
+def load_scenario_param(config_file: str):
+    """Scenario of parameter ``config_file`` (ConfigError if missing or invalid)."""
+    from structctl_ros.core.config import load_scenario
+
+    return load_scenario(require_file("config_file", config_file, "a scenario YAML"))
+
+
+def load_design_param(design_file: str, scenario):
+    """Design of parameter ``design_file``, checked against ``scenario``.
+
+    Raises
+    ------
+    ConfigError
+        Missing file, a design made for another config (``config_sha256`` differs) or
+        another sample time.
+    """
+    from structctl_ros.core.control.design import load_design
+
+    design = load_design(require_file("design_file", design_file, "a design artifact JSON"))
+    want = getattr(design, "config_sha256", None)
+    if want and want != scenario.config_sha256:
+        raise ConfigError("design_file", f"design '{design_file}' was made for config sha256 "
+                          f"{want[:12]}..., but config_file has sha256 {scenario.config_sha256[:12]}... "
+                          "(re-run `structctl design` for this config)", source="parameter")
+    dt = float(getattr(design, "dt_s", scenario.dt_s))
+    if abs(dt - scenario.dt_s) > 1e-12 * scenario.dt_s:
+        raise ConfigError("design_file", f"design sample time {dt:g} s differs from the config's "
+                          f"{scenario.dt_s:g} s", source="parameter")
+    return design
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write JSON via a temporary file + rename (readers never see a partial file)."""
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(data, indent=2, default=_json_default, allow_nan=True))
+    os.replace(tmp, path)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+# --------------------------------------------------------------------------------------
+# lifecycle base node
+# --------------------------------------------------------------------------------------
+class StructNode(LifecycleNode):
+    """Lifecycle node base: parameters, diagnostics, entity bookkeeping, final stats.
+
+    Subclasses set ``NODE_NAME``, ``DESCRIPTION``, ``PARAMETERS`` and implement
+    ``configure_node`` (raise :class:`StructCtlError` on bad parameters),
+    ``activate_node``, ``deactivate_node``, ``stats`` and optionally ``health``.
+    """
+
+    NODE_NAME = "struct_node"
+    DESCRIPTION = ""
+    PARAMETERS: tuple[ParamSpec, ...] = ()
+
+    @classmethod
+    def all_parameters(cls) -> tuple[ParamSpec, ...]:
+        own = {p.name for p in cls.PARAMETERS}
+        return tuple(p for p in COMMON_PARAMETERS if p.name not in own) + tuple(cls.PARAMETERS)
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(self.NODE_NAME, **kwargs)
+        for spec in self.all_parameters():
+            self.declare_parameter(spec.name, spec.default)
+        self.drops = DropCounter()
+        self.failure_reason: str | None = None
+        self.active = False
+        self._entities: list[Any] = []
+        self._ready_sent = False
+        self._ready_check: Callable[[], bool] | None = None
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", diagnostics_qos())
+        period = float(self.get_parameter("diagnostics_period_s").value)
+        self._diag_timer = self.create_timer(period if period > 0 else 1.0, self.publish_diagnostics)
+        self._ready_pub = None
+
+    # ---- parameters -------------------------------------------------------------
+    def p(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
+    # ---- entity bookkeeping (destroyed on cleanup) --------------------------------
+    def data_qos(self):
+        return sensor_qos(int(self.p("qos_depth")), str(self.p("qos_reliability")))
+
+    def make_publisher(self, msg_type, topic: str, qos=None):
+        pub = self.create_publisher(msg_type, topic, qos if qos is not None else self.data_qos())
+        self._entities.append(pub)
+        return pub
+
+    def make_subscription(self, msg_type, topic: str, callback, qos=None):
+        sub = self.create_subscription(msg_type, topic, callback,
+                                       qos if qos is not None else self.data_qos())
+        self._entities.append(sub)
+        return sub
+
+    def make_timer(self, period_s: float, callback):
+        timer = self.create_timer(period_s, callback)
+        self._entities.append(timer)
+        return timer
+
+    def _destroy_entities(self) -> None:
+        from rclpy.publisher import Publisher
+        from rclpy.subscription import Subscription
+
+        for ent in reversed(self._entities):
+            if isinstance(ent, Publisher):
+                self.destroy_publisher(ent)
+            elif isinstance(ent, Subscription):
+                self.destroy_subscription(ent)
+            else:
+                self.destroy_timer(ent)
+        self._entities.clear()
+
+    # ---- readiness ---------------------------------------------------------------
+    def announce_ready_when(self, check: Callable[[], bool]) -> None:
+        """Publish this node's name on ``ready_topic`` (latched) once ``check()`` holds."""
+        self._ready_check = check
+        self._ready_sent = False
+        if self._ready_pub is None:
+            self._ready_pub = self.make_publisher(String, str(self.p("ready_topic")), latched_qos())
+        self.make_timer(0.02, self._poll_ready)
+
+    def _poll_ready(self) -> None:
+        if self._ready_sent or not self.active or self._ready_check is None:
+            return
+        if self._ready_check():
+            self._ready_pub.publish(String(data=self.get_name()))
+            self._ready_sent = True
+
+    # ---- lifecycle ---------------------------------------------------------------
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        self.failure_reason = None
+        self.drops = DropCounter()
+        try:
+            self.configure_node()
+        except StructCtlError as exc:
+            return self._fail_configure(str(exc))
+        except Exception as exc:  # noqa: BLE001 - any failure must fail the transition
+            self.get_logger().error(traceback.format_exc())
+            return self._fail_configure(f"{type(exc).__name__}: {exc}")
+        self.get_logger().info("configured")
+        self.publish_diagnostics()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _fail_configure(self, reason: str) -> TransitionCallbackReturn:
+        self.failure_reason = f"configure failed: {reason}"
+        self.get_logger().error(self.failure_reason)
+        self._destroy_entities()
+        self._ready_pub = None
+        self.publish_diagnostics()
+        return TransitionCallbackReturn.FAILURE
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        try:
+            self.activate_node()
+        except Exception as exc:  # noqa: BLE001
+            self.failure_reason = f"activate failed: {type(exc).__name__}: {exc}"
+            self.get_logger().error(self.failure_reason)
+            return TransitionCallbackReturn.FAILURE
+        self.active = True
+        self.get_logger().info("active")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        self.active = False
+        self.deactivate_node()
+        self.write_final_stats()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        self.active = False
+        self._destroy_entities()
+        self._ready_pub = None
+        self.cleanup_node()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        self.active = False
+        self.write_final_stats()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state) -> TransitionCallbackReturn:
+        self.active = False
+        self.get_logger().error("error processing; node back to unconfigured")
+        self._destroy_entities()
+        self._ready_pub = None
+        return TransitionCallbackReturn.SUCCESS
+
+    # ---- hooks -------------------------------------------------------------------
+    def configure_node(self) -> None:
+        raise NotImplementedError
+
+    def activate_node(self) -> None:
+        pass
+
+    def deactivate_node(self) -> None:
+        pass
+
+    def cleanup_node(self) -> None:
+        pass
+
+    def stats(self) -> dict[str, Any]:
+        return {}
+
+    def health(self) -> tuple[int, str]:
+        """(level 0 OK / 1 WARN / 2 ERROR, message)."""
+        return 0, "ok"
+
+    # ---- reporting ---------------------------------------------------------------
+    def lifecycle_label(self) -> str:
+        return str(self._state_machine.current_state[1])
+
+    def full_stats(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"state": self.lifecycle_label()}
+        out |= self.drops.as_dict()
+        try:
+            out |= self.stats()
+        except Exception as exc:  # noqa: BLE001 - reporting must never kill the node
+            out["stats_error"] = str(exc)
+        return out
+
+    def status(self) -> tuple[int, str]:
+        if self.failure_reason:
+            return 2, self.failure_reason
+        label = self.lifecycle_label()
+        if label != "active":
+            return 0, label
+        level, message = self.health()
+        if level == 0 and self.drops.total:
+            return 1, f"{message}; dropped {self.drops.total} messages"
+        return level, message
+
+    def publish_diagnostics(self) -> None:
+        level, message = self.status()
+        status = DiagnosticStatus(level=bytes([level]), name=self.get_fully_qualified_name(),
+                                  message=message, hardware_id="structctl_ros")
+        status.values = [KeyValue(key=str(k), value=_kv(v)) for k, v in self.full_stats().items()]
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        try:
+            self._diag_pub.publish(arr)
+        except Exception:  # noqa: BLE001 - context may be shutting down
+            pass
+
+    def write_final_stats(self) -> None:
+        run_dir = str(self.p("run_dir"))
+        if not run_dir:
+            return
+        level, message = self.status()
+        data = {"node": self.get_name(), "level": level, "message": message,
+                "failure": self.failure_reason, "stats": self.full_stats()}
+        try:
+            Path(run_dir).mkdir(parents=True, exist_ok=True)
+            write_json_atomic(Path(run_dir) / f"{self.get_name()}.json", data)
+        except OSError as exc:
+            self.get_logger().error(f"could not write final stats to {run_dir}: {exc}")
+
+
+def _kv(value: Any) -> str:
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+# --------------------------------------------------------------------------------------
+# process entry point
+# --------------------------------------------------------------------------------------
+def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
+    """Run one node in this process.
+
+    ``--help`` prints the usage with all parameters and exits 0 without
+    initialising ROS. ``--autostart`` configures and activates the node itself.
+    Everything from ``--ros-args`` on is passed to rclpy. SIGINT/SIGTERM stop the
+    node cleanly: the final statistics are written to ``run_dir`` before exit.
+    """
+    name = node_cls.NODE_NAME
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--ros-args" in argv:
+        cut = argv.index("--ros-args")
+        own, ros = argv[:cut], argv[cut:]
+    else:
+        own, ros = argv, []
+    parser = argparse.ArgumentParser(prog=f"structctl_ros.nodes.{name}", add_help=False)
+    parser.add_argument("-h", "--help", action="store_true")
+    parser.add_argument("--autostart", action="store_true")
+    opts, unknown = parser.parse_known_args(own)
+    if opts.help:
+        print(format_usage(name, node_cls.DESCRIPTION, node_cls.all_parameters()))
+        return 0
+    if unknown:
+        print(f"structctl_ros.nodes.{name}: unknown arguments {unknown} (use --help)", file=sys.stderr)
+        return 2
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=[f"structctl_ros.nodes.{name}"] + ros, signal_handler_options=SignalHandlerOptions.ALL)
+    node = None
+    code = 0
+    try:
+        node = node_cls()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        if opts.autostart:
+            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                node.write_final_stats()
+                return 1
+            if node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+                node.write_final_stats()
+                return 1
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:  # noqa: BLE001
+        traceback.print_exc()
+        code = 1
+    finally:
+        if node is not None:
+            node.active = False
+            node.write_final_stats()
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001
+                pass
+        rclpy.try_shutdown()
+    return code

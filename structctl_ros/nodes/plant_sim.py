@@ -1,0 +1,305 @@
+"""``plant_sim``: the sampled structure (``core.simulate.DiscretePlant``) as a lifecycle node.
+
+Per sample ``k`` (``t_k = k dt``) the plant publishes, in this order: ``/clock`` (lockstep
+only), ``applied`` (``u_{k-1}``, the force held over the interval ending at ``t_k``),
+``sensors`` (``y_k = C x_k + D u_{k-1} + F w_k + v_k``) and ``truth`` (``x_k``); then it
+advances ``x_{k+1}`` with the command ``u_k`` held.
+
+Real-time mode: a wall timer at ``rate_hz * realtime_factor``; at each tick the latest
+command received is applied (ZOH). A command older than ``command_timeout_periods``
+samples is replaced by zero force (counted: ``command_timeouts``); a command that did not
+answer the previous sample in time is counted as ``late_commands``.
+
+Lockstep mode: after publishing ``y_k`` the plant waits for the command stamped ``t_k``
+(or ``lockstep_timeout_s`` of wall time -> zero force, counted ``lockstep_timeouts``),
+then steps at once: deterministic, as fast as the chain allows.
+
+After ``n_steps`` (or ``duration_s``) the plant publishes ``plant_done`` (latched Bool),
+a diagnostics message ``done``, and writes ``<run_dir>/trace.npz`` (``t``, ``y``, ``u``,
+``x``, ``w``) and ``<run_dir>/plant_sim.json``.
+"""
+from __future__ import annotations
+
+import io
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, String
+
+from structctl_ros.core.errors import ConfigError
+
+from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, LoopTiming, ParamSpec, StructNode,
+                     check_rate, clock_qos, latched_qos, load_scenario_param, main as node_main,
+                     sample_stamp_ns, set_stamp)
+
+
+class PlantSim(StructNode):
+    """Discrete plant stepping at ``rate_hz`` (real time) or in lockstep with the chain."""
+
+    NODE_NAME = "plant_sim"
+    DESCRIPTION = ("Simulated flexible structure: publishes applied/sensors/truth per sample, "
+                   "applies the actuator command (ZOH).")
+    PARAMETERS = (
+        ParamSpec("truth_topic", "truth", "JointState: plant state x_k (position)"),
+        ParamSpec("duration_s", 0.0, "run length; 0 = the config's duration (n_steps)"),
+        ParamSpec("command_timeout_periods", 5, "real time: command older than this many samples -> zero"),
+        ParamSpec("lockstep_timeout_s", 2.0, "lockstep: wall time to wait for a command -> zero force"),
+        ParamSpec("realtime_factor", 1.0, "real time: wall rate = rate_hz * realtime_factor"),
+        ParamSpec("wait_for", "", "comma-separated node names to await on ready_topic before sample 0"),
+        ParamSpec("publish_truth", True, "publish the plant state on truth_topic"),
+    )
+
+    # ---- configuration -------------------------------------------------------------
+    def configure_node(self) -> None:
+        from structctl_ros.core.simulate import DiscretePlant
+
+        sc = load_scenario_param(str(self.p("config_file")))
+        self.scenario = sc
+        self.dt_s = sc.dt_s
+        check_rate(float(self.p("rate_hz")), sc.dt_s)
+        duration = float(self.p("duration_s"))
+        if not np.isfinite(duration) or duration < 0:
+            raise ConfigError("duration_s", f"expected >= 0, got {duration}", source="parameter")
+        n = sc.n_steps if duration == 0 else int(round(duration / sc.dt_s))
+        if not 1 <= n <= sc.n_steps:
+            raise ConfigError("duration_s", f"{duration} s gives {n} samples, outside 1..{sc.n_steps} "
+                              f"(the config's duration is {sc.n_steps * sc.dt_s:g} s)", source="parameter")
+        self.n = n
+        timeout_periods = int(self.p("command_timeout_periods"))
+        if timeout_periods < 1:
+            raise ConfigError("command_timeout_periods", f"expected >= 1, got {timeout_periods}",
+                              source="parameter")
+        self.timeout_periods = timeout_periods
+        self.lockstep = bool(self.p("lockstep"))
+        self.lockstep_timeout_ns = int(float(self.p("lockstep_timeout_s")) * NS_PER_S)
+        if self.lockstep_timeout_ns <= 0:
+            raise ConfigError("lockstep_timeout_s", f"expected > 0, got {self.p('lockstep_timeout_s')}",
+                              source="parameter")
+        factor = float(self.p("realtime_factor"))
+        if not np.isfinite(factor) or factor <= 0:
+            raise ConfigError("realtime_factor", f"expected > 0, got {factor}", source="parameter")
+        self.tick_period_s = sc.dt_s / factor
+        self.wait_for = {s.strip() for s in str(self.p("wait_for")).split(",") if s.strip()}
+
+        dss = sc.discrete
+        self.plant = DiscretePlant(dss)
+        self.m, self.p_out, self.ns = dss.n_inputs, dss.n_outputs, dss.n_states
+        self.limit = np.asarray(sc.saturation_n, dtype=np.float64)
+        names_u = [a.name for a in sc.actuators]
+        names_y = [s.name for s in sc.sensors]
+        self.cmd_decoder = ChannelDecoder(names_u, field="effort", counter=self.drops)
+        self.enc_applied = JointStateEncoder(names_u, field="effort")
+        self.enc_sensors = JointStateEncoder(names_y, field="position")
+        self.enc_truth = JointStateEncoder(dss.state_names, field="position")
+        self.pub_applied = self.make_publisher(JointState, str(self.p("applied_topic")))
+        self.pub_sensors = self.make_publisher(JointState, str(self.p("sensors_topic")))
+        self.publish_truth = bool(self.p("publish_truth"))
+        self.pub_truth = self.make_publisher(JointState, str(self.p("truth_topic")))
+        self.pub_clock = self.make_publisher(Clock, "/clock", clock_qos()) if self.lockstep else None
+        self.pub_done = self.make_publisher(Bool, str(self.p("done_topic")), latched_qos())
+        self.make_subscription(JointState, str(self.p("command_topic")), self._on_command)
+        self.make_subscription(String, str(self.p("ready_topic")), self._on_ready, latched_qos())
+        self.clock_msg = Clock()
+        self.ready_nodes: set[str] = set()
+        # preallocated trace
+        self.t = np.arange(n) * sc.dt_s
+        self.y = np.zeros((n, self.p_out))
+        self.u = np.zeros((n, self.m))
+        self.x = np.zeros((n + 1, self.ns))
+        self.pub_wall_ns = np.zeros(n, dtype=np.int64)
+        self.stamps = np.array([sample_stamp_ns(k, sc.dt_s) for k in range(n)], dtype=np.int64)
+        self._reset_run()
+
+    def _reset_run(self) -> None:
+        self.plant.reset()
+        self.k = 0
+        self.started = False
+        self.done = False
+        self.waiting = False
+        self.u_held = np.zeros(self.m)
+        self.cmd_value = np.zeros(self.m)
+        self.cmd_index = -1
+        self.x[0] = self.plant.state
+        self.timing = LoopTiming(self.tick_period_s if not self.lockstep else 0.0)
+        self.counts = {"command_timeouts": 0, "late_commands": 0, "lockstep_timeouts": 0,
+                       "clipped_commands": 0, "unmatched_commands": 0}
+        self.cmd_decoder.reset()
+        self._tick_timer = None
+
+    # ---- lifecycle -----------------------------------------------------------------
+    def activate_node(self) -> None:
+        self._reset_run()
+        self._start_timer = self.make_timer(0.01, self._try_start)
+
+    def deactivate_node(self) -> None:
+        for timer in (getattr(self, "_tick_timer", None), getattr(self, "_start_timer", None)):
+            if timer is not None:
+                timer.cancel()
+
+    def _on_ready(self, msg: String) -> None:
+        self.ready_nodes.add(msg.data)
+
+    def _links_ready(self) -> bool:
+        if not self.wait_for:
+            return True
+        return self.wait_for <= self.ready_nodes and self.pub_sensors.get_subscription_count() > 0
+
+    def _try_start(self) -> None:
+        if self.started or not self.active or not self._links_ready():
+            return
+        self.started = True
+        self._start_timer.cancel()
+        self.get_logger().info(f"starting {self.n} samples at dt={self.dt_s:g} s "
+                               f"({'lockstep' if self.lockstep else 'real time'})")
+        if self.lockstep:
+            self._tick_timer = self.make_timer(min(0.05, self.lockstep_timeout_ns / NS_PER_S / 4),
+                                               self._lockstep_watchdog)
+            self._begin_sample()
+        else:
+            self._tick_timer = self.make_timer(self.tick_period_s, self._on_tick)
+            self._on_tick()
+
+    # ---- one sample ----------------------------------------------------------------
+    def _begin_sample(self) -> None:
+        """Publish clock, applied u_{k-1}, sensors y_k and truth x_k of sample k."""
+        k = self.k
+        stamp = int(self.stamps[k])
+        sc = self.scenario
+        self.y[k] = self.plant.output(self.u_held, sc.disturbance[k]) + sc.sensor_noise[k]
+        now = time.monotonic_ns()
+        self.pub_wall_ns[k] = now
+        if self.pub_clock is not None:
+            set_stamp(self.clock_msg.clock, stamp)
+            self.pub_clock.publish(self.clock_msg)
+        self.pub_applied.publish(self.enc_applied.encode(stamp, self.u_held))
+        self.pub_sensors.publish(self.enc_sensors.encode(stamp, self.y[k]))
+        if self.publish_truth:
+            self.pub_truth.publish(self.enc_truth.encode(stamp, self.plant.state))
+        self.waiting = True
+
+    def _end_sample(self, u: np.ndarray) -> None:
+        """Apply u_k over [t_k, t_{k+1}), step the plant; finish after the last sample."""
+        k = self.k
+        self.waiting = False
+        self.plant.step(u, self.scenario.disturbance[k])
+        self.u[k] = u
+        self.x[k + 1] = self.plant.state
+        self.u_held = self.u[k].copy()
+        self.k = k + 1
+        if self.k >= self.n:
+            self._finish()
+
+    def _on_tick(self) -> None:
+        """Real-time tick: close sample k-1 with the latest command, open sample k."""
+        if not self.active or self.done:
+            return
+        self.timing.tick(time.monotonic_ns())
+        if self.waiting:
+            self._end_sample(self._select_command(self.k))
+            if self.done:
+                return
+        self._begin_sample()
+
+    def _select_command(self, k: int) -> np.ndarray:
+        age = k - self.cmd_index
+        if age > self.timeout_periods:
+            self.counts["command_timeouts"] += 1
+            return np.zeros(self.m)
+        if age > 0:
+            self.counts["late_commands"] += 1
+        return self.cmd_value
+
+    def _lockstep_watchdog(self) -> None:
+        if not self.active or self.done or not self.waiting:
+            return
+        if time.monotonic_ns() - int(self.pub_wall_ns[self.k]) > self.lockstep_timeout_ns:
+            self.counts["lockstep_timeouts"] += 1
+            self.get_logger().warning(f"lockstep: no command for sample {self.k} within "
+                                      f"{self.lockstep_timeout_ns / NS_PER_S:g} s; zero force")
+            self._end_sample(np.zeros(self.m))
+            if not self.done:
+                self._begin_sample()
+
+    def _on_command(self, msg: JointState) -> None:
+        if not self.active or not self.started or self.done:
+            return
+        current = int(self.stamps[min(self.k, self.n - 1)])
+        decoded = self.cmd_decoder.decode(msg, now_ns=current)
+        if decoded is None:
+            return
+        stamp, values = decoded
+        index = int(np.searchsorted(self.stamps, stamp))
+        if index >= self.n or self.stamps[index] != stamp:
+            self.counts["unmatched_commands"] += 1
+            return
+        clipped = np.clip(values, -self.limit, self.limit)
+        if np.any(clipped != values):
+            self.counts["clipped_commands"] += 1
+        self.cmd_value, self.cmd_index = clipped, index
+        self.timing.latency.add((time.monotonic_ns() - int(self.pub_wall_ns[index])) / NS_PER_S)
+        if self.lockstep:
+            if self.waiting and index == self.k:
+                self._end_sample(clipped)
+                if not self.done:
+                    self._begin_sample()
+            else:
+                self.counts["late_commands"] += 1
+
+    # ---- end of run ----------------------------------------------------------------
+    def _finish(self) -> None:
+        self.done = True
+        if self._tick_timer is not None:
+            self._tick_timer.cancel()
+        self.pub_done.publish(Bool(data=True))
+        self.get_logger().info(f"done after {self.n} samples")
+        self.write_trace()
+        self.publish_diagnostics()
+        self.write_final_stats()
+
+    def write_trace(self) -> None:
+        run_dir = str(self.p("run_dir"))
+        if not run_dir:
+            return
+        sc = self.scenario
+        buf = io.BytesIO()
+        np.savez(buf, t=self.t, y=self.y, u=self.u, x=self.x, w=sc.disturbance[: self.n],
+                 stamp_ns=self.stamps, publish_wall_ns=self.pub_wall_ns, n_done=self.k,
+                 dt_s=self.dt_s, lockstep=self.lockstep, config_sha256=sc.config_sha256,
+                 sensor_names=np.array([s.name for s in sc.sensors]),
+                 actuator_names=np.array([a.name for a in sc.actuators]))
+        path = Path(run_dir)
+        path.mkdir(parents=True, exist_ok=True)
+        tmp = path / f"trace.npz.tmp{os.getpid()}"
+        tmp.write_bytes(buf.getvalue())
+        os.replace(tmp, path / "trace.npz")
+
+    # ---- reporting -----------------------------------------------------------------
+    def stats(self) -> dict:
+        if not hasattr(self, "timing"):
+            return {}
+        out = {"samples": self.k, "n_steps": self.n, "done": self.done, "lockstep": self.lockstep,
+               "started": self.started}
+        out |= self.counts
+        out |= self.timing.as_dict()
+        return out
+
+    def health(self) -> tuple[int, str]:
+        safe = self.counts["command_timeouts"] or self.counts["lockstep_timeouts"]
+        if self.done:
+            return (1 if safe else 0), "done"
+        if safe:
+            return 1, "safe mode: zero force after command timeouts"
+        return 0, "running" if self.started else "waiting for nodes"
+
+
+def main(argv=None) -> int:
+    """Entry point: ``python -m structctl_ros.nodes.plant_sim``."""
+    return node_main(PlantSim, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
