@@ -20,7 +20,7 @@ from scipy.integrate import solve_ivp
 
 from ..errors import DesignError, describe
 from . import _checks as chk
-from . import _discrete
+from ..discretize import discretize_noise_van_loan, zoh_matrices
 from .lqr import closed_loop_check
 from .results import DiscreteKalmanResult, KalmanBucyResult
 
@@ -163,8 +163,8 @@ def discrete_kalman(A, B, C, Qw, Rv, dt_s: float, *, D=None, G=None,
         raise DesignError(
             f"measurement_noise: expected 'continuous' or 'discrete', got {measurement_noise!r}")
     Rd = Rv / dt_s if measurement_noise == "continuous" else Rv
-    Ad, Bd = _discrete.zoh(A, B, dt_s)
-    _, Qd = _discrete.van_loan(A, GQG, dt_s)
+    Ad, Bd = (np.array(M) for M in zoh_matrices(A, B, dt_s))
+    Qd = discretize_noise_van_loan(A, np.eye(n), GQG, dt_s)
     _require_detectable(Ad, C, discrete=True)
     try:
         P = sla.solve_discrete_are(Ad.T, C.T, Qd, Rd)

@@ -221,6 +221,7 @@ class SpilloverResult:
     observation_spillover : float, ``||C_R||_2`` (residual-mode columns of ``C``)
     residual_modes : (N - r,) int
     unstable_poles : (k,) complex
+    discrete : bool, z-plane poles (stability: ``|z| < 1 - stability_tol``)
     """
     closed_loop_poles: np.ndarray
     least_stable_pole: complex
@@ -230,3 +231,4 @@ class SpilloverResult:
     observation_spillover: float
     residual_modes: np.ndarray
     unstable_poles: np.ndarray = field(default_factory=lambda: np.zeros(0, complex))
+    discrete: bool = False
