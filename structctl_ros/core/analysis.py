@@ -47,9 +47,11 @@ class RankTest:
     eigenvalues : (ns,) complex ndarray
         Eigenvalues of A (PBH; empty for Kalman).
     margins : (ns,) ndarray
-        PBH: smallest relative singular value of ``[lambda I - A, B~]`` per eigenvalue
-        (``B~``: B scaled to the norm of A); ~0 means that eigenvalue's mode is
-        uncontrollable. Kalman: relative singular values of the Kalman matrix.
+        PBH: per eigenvalue, the smallest singular value of ``W^H B~`` (W: orthonormal
+        left eigenvectors of the balanced A for that eigenvalue, B~: balanced B with unit
+        columns), in [0, 1]; ~0 means that eigenvalue's mode is uncontrollable (the mode
+        shape vanishes at every actuator). Kalman: relative singular values of
+        ``[B, AB, ...]``.
     deficient_eigenvalues : (k,) complex ndarray
         Eigenvalues whose mode failed the test.
     """
@@ -150,33 +152,48 @@ def _check_tol(tol) -> float:
     return float(tol)
 
 
+def _clusters(lam: np.ndarray, scale: float) -> list[np.ndarray]:
+    """Group (numerically) repeated eigenvalues; returns index arrays."""
+    free = np.ones(lam.size, dtype=bool)
+    groups = []
+    for i in range(lam.size):
+        if not free[i]:
+            continue
+        same = free & (np.abs(lam - lam[i]) <= 1e-8 * max(abs(lam[i]), 1e-6 * scale))
+        free &= ~same
+        groups.append(np.flatnonzero(same))
+    return groups
+
+
 def _pbh(a: np.ndarray, b: np.ndarray, tol: float, kind: str) -> RankTest:
+    """Eigenvector form of the PBH test on the balanced pair.
+
+    A mode (eigenvalue cluster with left eigenvectors W, orthonormalized) is
+    uncontrollable in the directions where ``W^H B~ = 0`` (``B~``: columns of the
+    balanced B scaled to unit norm). Margin = smallest singular value of ``W^H B~``,
+    in [0, 1]; deficiency = number of singular values <= tol (plus missing columns).
+    """
     ns = a.shape[0]
     if b.ndim != 2 or b.shape[0] != ns:
         raise ModelError(f"{'B' if kind == 'controllability' else 'C^T'}: expected {ns} rows, got shape {b.shape}")
-    scale_a = max(float(np.linalg.norm(a, 2)), np.finfo(float).tiny)
-    col_norms = np.linalg.norm(b, axis=0)
-    b_scaled = np.where(col_norms > 0, b * (scale_a / np.where(col_norms > 0, col_norms, 1.0)), 0.0)
-    lam = np.linalg.eigvals(a)
-    eye = np.eye(ns)
-    margins = np.empty(ns)
-    for i, lm in enumerate(lam):
-        pencil = np.hstack([lm * eye - a, b_scaled])
-        sv = np.linalg.svd(pencil, compute_uv=False)
-        margins[i] = sv[-1] / max(sv[0], np.finfo(float).tiny)
-    # rank deficiency per distinct eigenvalue: count singular values below tolerance
-    deficient = margins <= tol
+    a_bal, (perm_scale, perm) = scipy.linalg.matrix_balance(a, permute=False, separate=True)
+    b_bal = b / perm_scale[:, None]
+    norms = np.linalg.norm(b_bal, axis=0)
+    b_hat = b_bal[:, norms > 0] / norms[norms > 0]
+    lam, left = scipy.linalg.eig(a_bal, left=True, right=False)
+    scale = max(float(np.max(np.abs(lam))) if lam.size else 0.0, np.finfo(float).tiny)
+    margins = np.zeros(ns)
+    deficient = np.zeros(ns, dtype=bool)
     rank = ns
-    done = np.zeros(ns, dtype=bool)
-    cluster_tol = 1e3 * np.finfo(float).eps * scale_a
-    for i in np.flatnonzero(deficient):
-        if done[i]:
-            continue
-        same = np.abs(lam - lam[i]) <= max(cluster_tol, 1e-10 * abs(lam[i]))
-        done |= same
-        sv = np.linalg.svd(np.hstack([lam[i] * eye - a, b_scaled]), compute_uv=False)
-        rank -= int(np.sum(sv / max(sv[0], np.finfo(float).tiny) <= tol))
-    return RankTest(kind=kind, method="pbh", rank=max(rank, 0), n_states=ns, full=rank == ns, tolerance=tol,
+    for idx in _clusters(lam, scale):
+        w, _ = np.linalg.qr(left[:, idx])
+        sv = np.linalg.svd(w.conj().T @ b_hat, compute_uv=False) if b_hat.shape[1] else np.zeros(0)
+        sv = np.concatenate([sv, np.zeros(max(idx.size - sv.size, 0))])[: idx.size]
+        margins[idx] = sv.min() if sv.size else 0.0
+        lost = int(np.sum(sv <= tol))
+        rank -= lost
+        deficient[idx] = lost > 0
+    return RankTest(kind=kind, method="pbh", rank=rank, n_states=ns, full=rank == ns, tolerance=tol,
                     eigenvalues=lam, margins=margins, deficient_eigenvalues=lam[deficient])
 
 
