@@ -1,7 +1,8 @@
-# Meirovitch, Dynamics and Control of Structures (1990), Fig. 2.4: two masses on springs.
-#   m1 = 2m, m2 = m, k1 = 2k (ground - m1), k2 = k (m1 - m2); here m = 1 kg, k = 1 N/m... scaled to
-#   m = 10 kg, k = 1000 N/m. Characteristic polynomial:
-#   det(K - w^2 M) = m1 m2 w^4 - (m1 k2 + m2 (k1 + k2)) w^2 + k1 k2 = 0.
+# Two-degree-of-freedom spring-mass chain of Meirovitch, Dynamics and Control of Structures
+# (1990), Fig. 2.4: k1 joins the ground to m1, k2 joins m1 to m2. Parameters
+#   m1 = 2m, m2 = m, k1 = 2k, k2 = k with m = 10 kg, k = 1000 N/m.
+# Characteristic polynomial det(K - w^2 M) = m1 m2 w^4 - (m1 k2 + m2 (k1 + k2)) w^2 + k1 k2
+#   = 2 m^2 w^4 - 5 m k w^2 + 2 k^2 = 0  ->  w^2 = k / (2 m), 2 k / m  (w = 7.071, 14.142 rad/s).
 name: two_mass
 description: "Meirovitch Fig. 2.4 two-degree-of-freedom spring-mass chain, force at m2"
 structure:
