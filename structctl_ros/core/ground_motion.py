@@ -80,9 +80,7 @@ class GroundMotion:
     source: str = ""
 
     def __post_init__(self) -> None:
-        if not np.isfinite(self.dt_s) or self.dt_s <= 0:
-            raise ConfigError("ground_motion.dt_s", f"expected a positive sample interval, got {self.dt_s!r}",
-                              source="argument")
+        _positive(self.dt_s, "ground_motion.dt_s")
         acc = np.array(self.acceleration_m_s2, dtype=np.float64)
         if acc.ndim != 1 or acc.size < 2 or not np.all(np.isfinite(acc)):
             raise ConfigError("ground_motion.acceleration_m_s2",
