@@ -102,7 +102,7 @@ def _ordered_columns(rows: Iterable[dict[str, float]], msg_type: str) -> list[st
     for row in rows:
         for key in row:
             seen.setdefault(key, None)
-    keys = list(seen)
+    keys = [k for k in seen if k != "log_time_s"]
     if msg_type == "sensor_msgs/msg/JointState":
         group = {"stamp_s": 0, "position": 1, "velocity": 2, "effort": 3}
         keys.sort(key=lambda k: group.get(k.split(".", 1)[0], 4))  # stable: name order kept

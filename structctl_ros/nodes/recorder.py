@@ -1,0 +1,485 @@
+"""``recorder``: lifecycle node writing every run into a rosbag2-compatible MCAP bag.
+
+Transitions
+-----------
+configure   read and validate parameters, open the bag (FAILURE + logged reason
+            on bad parameters or an unusable ``bag_dir``)
+activate    subscribe (raw CDR bytes) to the wanted topics; re-discover them every
+            ``discovery_period_s`` when ``topics`` is empty (= all topics)
+deactivate  unsubscribe, flush the open chunk
+cleanup     close the bag (summary, ``metadata.yaml``)
+shutdown    close the bag if still open
+
+Parameters
+----------
+topics : string[]            topics to record; empty = every discovered topic
+exclude_topics : string[]    never recorded (default ``/rosout``, ``/parameter_events``)
+bag_dir : string             default ``bags/<run_name or UTC timestamp>``
+run_name : string            names the default bag directory
+compression : string         ``none`` | ``zstd`` | ``lz4`` (MCAP chunk compression)
+max_bag_size_bytes : int     split threshold per file (0 = none)
+max_bag_duration_s : float   split threshold per file (0 = none)
+chunk_size_bytes : int       MCAP chunk size; each finished chunk is flushed to disk
+queue_depth : int            subscription history depth (keep_last)
+discovery_period_s : float   topic re-discovery period
+stats_period_s : float       period of the ``~/stats`` JSON publication
+
+Per-topic counts are published as JSON (std_msgs/String) on ``~/stats``.
+"""
+from __future__ import annotations
+
+import argparse
+import functools
+import importlib
+import json
+import struct
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+from structctl_ros.bag.writer import BagWriter, QosProfile
+from structctl_ros.core.errors import ConfigError, StructCtlError, describe
+
+NODE_NAME = "recorder"
+DEFAULT_EXCLUDE = ("/rosout", "/parameter_events")
+COMPRESSIONS = ("none", "zstd", "lz4")
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """Validated recorder parameters."""
+
+    topics: tuple[str, ...]
+    exclude_topics: tuple[str, ...]
+    bag_dir: Path
+    compression: str
+    max_bag_size_bytes: int
+    max_bag_duration_s: float
+    chunk_size_bytes: int
+    queue_depth: int
+    discovery_period_s: float
+    stats_period_s: float
+
+
+PARAMETER_DEFAULTS: dict[str, Any] = {
+    "topics": [],
+    "exclude_topics": list(DEFAULT_EXCLUDE),
+    "bag_dir": "",
+    "run_name": "",
+    "compression": "none",
+    "max_bag_size_bytes": 0,
+    "max_bag_duration_s": 0.0,
+    "chunk_size_bytes": 1024 * 1024,
+    "queue_depth": 1000,
+    "discovery_period_s": 1.0,
+    "stats_period_s": 1.0,
+}
+
+
+def default_bag_dir(run_name: str) -> Path:
+    """``bags/<run_name>`` or ``bags/<UTC timestamp>``."""
+    name = run_name or time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    return Path("bags") / name
+
+
+def _number(raw: dict[str, Any], name: str, kind: type, *, minimum: float) -> Any:
+    value = raw[name]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(name, f"expected a number, got {describe(value)}", source="parameter")
+    if kind is int and float(value) != int(value):
+        raise ConfigError(name, f"expected an integer, got {describe(value)}", source="parameter")
+    if value < minimum:
+        raise ConfigError(name, f"expected >= {minimum}, got {describe(value)}", source="parameter")
+    return kind(value)
+
+
+def _names(raw: dict[str, Any], name: str) -> tuple[str, ...]:
+    value = raw[name]
+    if value is None or value == "":
+        return ()
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(name, f"expected a list of topic names, got {describe(value)}",
+                          source="parameter")
+    return tuple(v for v in value if v)
+
+
+def validate_parameters(raw: dict[str, Any]) -> RecorderConfig:
+    """Check raw parameter values; :class:`ConfigError` names the bad one."""
+    compression = raw["compression"]
+    if compression not in COMPRESSIONS:
+        raise ConfigError("compression", f"expected one of {', '.join(COMPRESSIONS)}, "
+                          f"got {describe(compression)}", source="parameter")
+    for key in ("bag_dir", "run_name"):
+        if not isinstance(raw[key], str):
+            raise ConfigError(key, f"expected a string, got {describe(raw[key])}",
+                              source="parameter")
+    bag_dir = Path(raw["bag_dir"]) if raw["bag_dir"] else default_bag_dir(raw["run_name"])
+    if bag_dir.exists() and (not bag_dir.is_dir() or any(bag_dir.iterdir())):
+        raise ConfigError("bag_dir", f"expected a new or empty directory, '{bag_dir}' "
+                          "exists with content", source="parameter")
+    return RecorderConfig(
+        topics=_names(raw, "topics"),
+        exclude_topics=_names(raw, "exclude_topics"),
+        bag_dir=bag_dir,
+        compression=compression,
+        max_bag_size_bytes=_number(raw, "max_bag_size_bytes", int, minimum=0),
+        max_bag_duration_s=_number(raw, "max_bag_duration_s", float, minimum=0.0),
+        chunk_size_bytes=_number(raw, "chunk_size_bytes", int, minimum=1),
+        queue_depth=_number(raw, "queue_depth", int, minimum=1),
+        discovery_period_s=_number(raw, "discovery_period_s", float, minimum=0.01),
+        stats_period_s=_number(raw, "stats_period_s", float, minimum=0.01),
+    )
+
+
+def header_stamp_ns(data: bytes) -> int:
+    """Stamp of a CDR message whose first field is ``std_msgs/Header`` (0 if unreadable)."""
+    if len(data) < 12:
+        return 0
+    fmt = "<iI" if data[1] & 1 else ">iI"
+    sec, nsec = struct.unpack_from(fmt, data, 4)
+    return sec * 1_000_000_000 + nsec if sec >= 0 else 0
+
+
+# --------------------------------------------------------------------- rclpy side
+import rclpy  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import (  # noqa: E402
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+
+def _rmw_time(duration: Any) -> tuple[int, int]:
+    ns = int(duration.nanoseconds)
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+def qos_to_bag(qos: QoSProfile) -> QosProfile:
+    """rclpy QoS profile -> bag :class:`QosProfile` (rosbag2 v9 vocabulary)."""
+    def name(policy: Any) -> str:
+        return policy.name.lower()
+
+    return QosProfile(
+        history=name(qos.history),
+        depth=int(qos.depth),
+        reliability=name(qos.reliability),
+        durability=name(qos.durability),
+        deadline=_rmw_time(qos.deadline),
+        lifespan=_rmw_time(qos.lifespan),
+        liveliness=name(qos.liveliness),
+        liveliness_lease_duration=_rmw_time(qos.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions),
+    )
+
+
+def qos_for_playback(profiles: Sequence[QosProfile], *, depth: int) -> QoSProfile:
+    """Publisher QoS reproducing recorded offers: reliability and durability of the
+    first profile (reliable / volatile if none), keep_last ``depth``."""
+    reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
+    if profiles:
+        if profiles[0].reliability == "best_effort":
+            reliability = ReliabilityPolicy.BEST_EFFORT
+        if profiles[0].durability == "transient_local":
+            durability = DurabilityPolicy.TRANSIENT_LOCAL
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=reliability, durability=durability)
+
+
+def message_class(msg_type: str) -> Any:
+    """Import the Python class of ``pkg/msg/Type``."""
+    pkg, _, name = msg_type.replace("/msg/", "/").partition("/")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.msg"), name)
+    except (ImportError, AttributeError):
+        raise ConfigError("topic type", f"expected an importable message type, got {msg_type!r}",
+                          source="ros") from None
+
+
+def _has_header(cls: Any) -> bool:
+    fields = list(cls.get_fields_and_field_types().items())
+    return bool(fields) and fields[0] == ("header", "std_msgs/Header")
+
+
+class RecorderNode(LifecycleNode):
+    """Lifecycle node recording topics to a bag (see module docstring)."""
+
+    def __init__(self, *, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        dynamic = ParameterDescriptor(dynamic_typing=True)
+        for key, default in PARAMETER_DEFAULTS.items():
+            self.declare_parameter(key, default, dynamic)
+        self.config: RecorderConfig | None = None
+        self.writer: BagWriter | None = None
+        self._subs: dict[str, Any] = {}
+        self._stamped: dict[str, bool] = {}
+        self._skipped: set[str] = set()
+        self._errors = 0
+        self._timers: list[Any] = []
+        self._stats_pub: Any = None
+        self._active = False
+
+    # ------------------------------------------------------------- parameters
+    def _raw_parameters(self) -> dict[str, Any]:
+        raw = {}
+        for key, default in PARAMETER_DEFAULTS.items():
+            value = self.get_parameter(key).value
+            raw[key] = default if value is None else (
+                list(value) if isinstance(default, list) and not isinstance(value, str) else value
+            )
+        return raw
+
+    # ------------------------------------------------------------- transitions
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self.config = validate_parameters(self._raw_parameters())
+            self.writer = BagWriter(
+                self.config.bag_dir,
+                compression=self.config.compression,
+                chunk_size_bytes=self.config.chunk_size_bytes,
+                max_bag_size_bytes=self.config.max_bag_size_bytes,
+                max_bag_duration_s=self.config.max_bag_duration_s,
+                custom_data={"recorder_node": self.get_fully_qualified_name()},
+            )
+        except StructCtlError as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            self.config = None
+            return TransitionCallbackReturn.FAILURE
+        self._stats_pub = self.create_publisher(String, "~/stats", 10)
+        self.get_logger().info(f"recording into {self.config.bag_dir}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        assert self.config is not None
+        self._active = True
+        self.discover()
+        self._timers = [
+            self.create_timer(self.config.discovery_period_s, self.discover),
+            self.create_timer(self.config.stats_period_s, self.publish_stats),
+        ]
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_recording()
+        self.publish_stats()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.close_bag()
+        if self._stats_pub is not None:
+            self.destroy_publisher(self._stats_pub)
+            self._stats_pub = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_recording()
+        self.close_bag()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_recording()
+        self.close_bag()
+        return TransitionCallbackReturn.SUCCESS
+
+    # ---------------------------------------------------------------- recording
+    def _stop_recording(self) -> None:
+        self._active = False
+        for timer in self._timers:
+            self.destroy_timer(timer)
+        self._timers = []
+        for sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs = {}
+        if self.writer is not None:
+            self.writer.flush()
+
+    def close_bag(self) -> None:
+        """Finish the bag (summary, metadata.yaml). Needs no running ROS context."""
+        if self.writer is not None:
+            summary = self.writer.close()
+            self.writer = None
+            self.get_logger().info(
+                f"bag closed: {summary.message_count} messages in {len(summary.files)} file(s)"
+            )
+
+    def _wanted(self, name: str) -> bool:
+        assert self.config is not None
+        own = name.startswith(self.get_fully_qualified_name() + "/")
+        if own or name in self.config.exclude_topics:
+            return False
+        if not self.config.topics:
+            return True
+        return name in {self.resolve_topic_name(t) for t in self.config.topics}
+
+    def discover(self) -> None:
+        """Subscribe to every wanted topic that has appeared since the last call."""
+        if not self._active or self.writer is None:
+            return
+        for name, types in self.get_topic_names_and_types():
+            if name in self._subs or name in self._skipped or not self._wanted(name):
+                continue
+            pubs = self.get_publishers_info_by_topic(name)
+            if not pubs:
+                continue
+            self._subscribe(name, types[0], pubs)
+
+    def _subscribe(self, name: str, msg_type: str, pubs: Sequence[Any]) -> None:
+        assert self.config is not None and self.writer is not None
+        try:
+            cls = message_class(msg_type)
+            offered = [qos_to_bag(p.qos_profile) for p in pubs]
+            self.writer.add_topic(name, msg_type, qos_profiles=offered)
+        except StructCtlError as exc:
+            self.get_logger().warning(f"not recording '{name}': {exc}")
+            self._skipped.add(name)
+            return
+        all_reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
+        all_latched = all(
+            p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs
+        )
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=self.config.queue_depth,
+            reliability=ReliabilityPolicy.RELIABLE if all_reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=(
+                DurabilityPolicy.TRANSIENT_LOCAL if all_latched else DurabilityPolicy.VOLATILE
+            ),
+        )
+        self._stamped[name] = _has_header(cls)
+        self._subs[name] = self.create_subscription(
+            cls, name, functools.partial(self._on_message, name), qos, raw=True
+        )
+        self.get_logger().info(f"recording '{name}' ({msg_type})")
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        if self.writer is None:
+            return
+        now = self.get_clock().now().nanoseconds
+        stamp = header_stamp_ns(data) if self._stamped.get(topic) else 0
+        try:
+            self.writer.write(topic, data, log_time_ns=now, publish_time_ns=stamp or now)
+        except (StructCtlError, OSError) as exc:
+            self._errors += 1
+            self.get_logger().error(f"dropped a message on '{topic}': {exc}")
+
+    # -------------------------------------------------------------------- stats
+    def counts(self) -> dict[str, int]:
+        """Messages recorded per topic so far."""
+        return dict(self.writer.counts) if self.writer is not None else {}
+
+    def stats(self) -> dict[str, Any]:
+        counts = self.counts()
+        return {
+            "bag_dir": str(self.config.bag_dir) if self.config else "",
+            "active": self._active,
+            "topics": counts,
+            "total": sum(counts.values()),
+            "write_errors": self._errors,
+        }
+
+    def publish_stats(self) -> None:
+        if self._stats_pub is not None:
+            self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
+
+
+# ------------------------------------------------------------------------ CLI
+def build_parser(prog: str = "recorder") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description="Record ROS 2 topics into a rosbag2-compatible MCAP bag "
+                    "(lifecycle node 'recorder', configured and activated at start; "
+                    "Ctrl-C / SIGTERM closes the bag).",
+    )
+    add_record_arguments(parser)
+    return parser
+
+
+def add_record_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options shared by ``recorder`` and ``structctl bag record``."""
+    parser.add_argument("--topics", nargs="*", default=[], metavar="TOPIC",
+                        help="topics to record (default: all discovered topics)")
+    parser.add_argument("-o", "--output", "--bag-dir", dest="bag_dir", default="",
+                        help="bag directory (default: bags/<run-name or timestamp>)")
+    parser.add_argument("--run-name", default="", help="names the default bag directory")
+    parser.add_argument("--compression", choices=COMPRESSIONS, default="none")
+    parser.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES",
+                        help="split files at this size (0 = never)")
+    parser.add_argument("--max-bag-duration", type=float, default=0.0, metavar="S",
+                        help="split files after this many seconds (0 = never)")
+    parser.add_argument("--chunk-size", type=int, default=PARAMETER_DEFAULTS["chunk_size_bytes"],
+                        metavar="BYTES", help="MCAP chunk size (each chunk is flushed)")
+    parser.add_argument("--queue-depth", type=int, default=PARAMETER_DEFAULTS["queue_depth"])
+    parser.add_argument("--duration", type=float, default=0.0, metavar="S",
+                        help="stop after this many seconds (0 = until Ctrl-C/SIGTERM)")
+
+
+def overrides_from_args(args: argparse.Namespace) -> list[Parameter]:
+    values = {
+        "topics": list(args.topics),
+        "bag_dir": args.bag_dir,
+        "run_name": args.run_name,
+        "compression": args.compression,
+        "max_bag_size_bytes": args.max_bag_size,
+        "max_bag_duration_s": float(args.max_bag_duration),
+        "chunk_size_bytes": args.chunk_size,
+        "queue_depth": args.queue_depth,
+    }
+    out = []
+    for key, value in values.items():
+        if key == "topics" and not value:
+            continue
+        out.append(Parameter(key, value=value))
+    return out
+
+
+def run_recorder(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
+    """Run the recorder until shutdown; returns a process exit code."""
+    rclpy.init(args=["recorder", *ros_args])
+    node = RecorderNode(parameter_overrides=overrides_from_args(args))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    code = 0
+    try:
+        if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            return 1
+        node.trigger_activate()
+        deadline = time.monotonic() + args.duration if args.duration > 0 else None
+        while rclpy.ok() and (deadline is None or time.monotonic() < deadline):
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node._stop_recording()
+        counts = node.counts()
+        node.close_bag()
+        if node.config is not None:
+            print(json.dumps({"bag_dir": str(node.config.bag_dir), "topics": counts}))
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point: ``recorder [options] [--ros-args ...]``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args: list[str] = []
+    if "--ros-args" in argv:
+        i = argv.index("--ros-args")
+        argv, ros_args = argv[:i], argv[i:]
+    args = build_parser().parse_args(argv)
+    return run_recorder(args, ros_args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
