@@ -14,8 +14,21 @@ runtime         estimators and control laws used by the nodes and the simulator
 """
 from __future__ import annotations
 
+from .design import Design, design_from_model, load_design, save_design
+from .kalman import discrete_kalman, filterpy_filter, kalman_bucy, kalman_bucy_covariance
 from .lqr import dlqr, lqr, modal_lqr, reduced_lqr
+from .modal_control import imsc, imsc_gains, modal_filter_matrix, modal_to_physical_gain
 from .observer import luenberger
+from .output_feedback import collocated_feedback, output_feedback
 from .pole_placement import place
+from .runtime import (DiscreteKalmanEstimator, KalmanBucyEstimator, OutputFeedbackLaw, Saturation,
+                      StateFeedbackLaw, build_estimator, build_law)
+from .spillover import sampled_spillover_analysis, spillover_analysis
 
-__all__ = ["lqr", "dlqr", "modal_lqr", "reduced_lqr", "place", "luenberger"]
+__all__ = ["lqr", "dlqr", "modal_lqr", "reduced_lqr", "place", "luenberger", "kalman_bucy",
+           "kalman_bucy_covariance", "discrete_kalman", "filterpy_filter", "output_feedback",
+           "collocated_feedback", "imsc", "imsc_gains", "modal_filter_matrix",
+           "modal_to_physical_gain", "spillover_analysis", "sampled_spillover_analysis", "Design",
+           "design_from_model", "save_design", "load_design", "KalmanBucyEstimator",
+           "DiscreteKalmanEstimator", "StateFeedbackLaw", "OutputFeedbackLaw", "Saturation",
+           "build_estimator", "build_law"]
