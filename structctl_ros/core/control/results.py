@@ -21,7 +21,7 @@ def pole_frequency_damping(poles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Returns
     -------
     wn : (k,) float, ``|lambda|``
-    zeta : (k,) float, ``-Re(lambda) / |lambda|`` (1 for a pole at the origin... set to nan)
+    zeta : (k,) float, ``-Re(lambda) / |lambda|`` (nan for a pole at the origin)
     """
     poles = np.asarray(poles, dtype=complex)
     wn = np.abs(poles)
@@ -215,7 +215,7 @@ class SpilloverResult:
     ----------
     closed_loop_poles : (ns_full + 2 r,) complex
     least_stable_pole : complex, the pole with the largest real part
-    stable : bool, every pole has ``Re < -stability_tol``... see ``stability_tol``
+    stable : bool, every pole has ``Re < -stability_tol`` (``|z| < 1 - tol`` if discrete)
     stability_tol : float
     control_spillover : float, ``||B_R K||_2`` (residual-mode rows of ``B`` times ``K``)
     observation_spillover : float, ``||C_R||_2`` (residual-mode columns of ``C``)
