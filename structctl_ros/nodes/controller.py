@@ -1,0 +1,174 @@
+"""``controller``: the design's control laws (``control.runtime.build_law``) as a node.
+
+Every law of the design is built at configure time. Parameter ``law`` selects one; it
+can be changed at run time (``ros2 param set /controller law imsc``). A switch is
+applied at a sample boundary: on the first message of a sample newer than the last one
+answered. State-feedback laws read ``estimate``; direct output feedback reads
+``sensors`` (so it runs without the estimator). The command ``u_k =
+saturation(law.update(t_k, signal_k))`` (the same composition as
+``core.closed_loop.runtime_for``) is published on ``command`` (JointState effort, stamp
+of the answered measurement) and mirrored on ``command_array_topic`` (Float64MultiArray;
+empty = off). A failed update (exception or non-finite command) publishes a zero
+command, is counted (``update_failures``) and reported in diagnostics.
+"""
+from __future__ import annotations
+
+import array
+import time
+
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from structctl_ros.core.errors import ConfigError
+
+from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, LoopTiming, ParamSpec, StructNode,
+                     check_rate, load_design_param, load_scenario_param, main as node_main)
+
+
+class ControllerNode(StructNode):
+    """Control law between ``estimate`` (or ``sensors``) and ``command``."""
+
+    NODE_NAME = "controller"
+    DESCRIPTION = ("Controller: u_k = saturation(law(xhat_k or y_k)), published with the stamp of "
+                   "the measurement it answers; law switchable at run time.")
+    PARAMETERS = (
+        ParamSpec("law", "", "control law of the design (lqr, imsc, output_feedback, pole_placement); "
+                             "empty = the design's default; settable at run time"),
+        ParamSpec("command_array_topic", "", "std_msgs/Float64MultiArray mirror of the command (empty = off)"),
+    )
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.laws: dict = {}
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # ---- configuration -------------------------------------------------------------
+    def configure_node(self) -> None:
+        from structctl_ros.core.control.runtime import Saturation, build_law
+
+        sc = load_scenario_param(str(self.p("config_file")))
+        design = load_design_param(str(self.p("design_file")), sc)
+        check_rate(float(self.p("rate_hz")), sc.dt_s)
+        laws = {name: build_law(design, name) for name in design.gains}
+        name = str(self.p("law")) or design.default_law
+        if name not in laws:
+            raise ConfigError("law", f"unknown law {name!r}; the design offers {sorted(laws)}",
+                              source="parameter")
+        self.laws = laws
+        self.law = laws[name]
+        self.pending = None
+        self.saturation = Saturation(sc.saturation_n, n_inputs=len(sc.actuators))
+        names_u = [a.name for a in sc.actuators]
+        names_y = [s.name for s in sc.sensors]
+        state_names = list(design.state_names) or [f"x{i}" for i in range(design.n_design_states)]
+        self.decoders = {
+            "state": ChannelDecoder(state_names, field="position", counter=self.drops),
+            "output": ChannelDecoder(names_y, field="position", counter=self.drops),
+        }
+        self.encoder = JointStateEncoder(names_u, field="effort")
+        self.zero_u = np.zeros(len(names_u))
+        self.pub = self.make_publisher(JointState, str(self.p("command_topic")))
+        topic = str(self.p("command_array_topic"))
+        self.pub_array = self.make_publisher(Float64MultiArray, topic) if topic else None
+        self.array_msg = Float64MultiArray()
+        self.sub_x = self.make_subscription(JointState, str(self.p("estimate_topic")),
+                                            lambda msg: self._on_signal(msg, "state"))
+        self.sub_y = self.make_subscription(JointState, str(self.p("sensors_topic")),
+                                            lambda msg: self._on_signal(msg, "output"))
+        self.timing = LoopTiming(0.0 if bool(self.p("lockstep")) else sc.dt_s)
+        self._reset()
+
+    def _reset(self) -> None:
+        for dec in self.decoders.values():
+            dec.reset()
+        self.last_answered = -1
+        self.counts = {"commands": 0, "update_failures": 0, "law_switches": 0}
+
+    def activate_node(self) -> None:
+        self._reset()
+
+        def ready() -> bool:
+            sub = self.sub_x if self.law.signal == "state" else self.sub_y
+            return self.pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0
+
+        self.announce_ready_when(ready)
+
+    # ---- run-time law switch -------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for prm in params:
+            if prm.name != "law" or not self.laws:
+                continue
+            name = str(prm.value) or None
+            if name is not None and name not in self.laws:
+                return SetParametersResult(successful=False,
+                                           reason=f"unknown law {name!r}; the design offers {sorted(self.laws)}")
+            self.pending = name
+        return SetParametersResult(successful=True)
+
+    # ---- one sample ----------------------------------------------------------------
+    def _on_signal(self, msg: JointState, kind: str) -> None:
+        if not self.active:
+            return
+        decoded = self.decoders[kind].decode(msg)
+        if decoded is None:
+            return
+        stamp, signal = decoded
+        if stamp > self.last_answered and self.pending is not None:
+            self._switch(self.pending)
+        if kind != self.law.signal or stamp <= self.last_answered:
+            return
+        self.timing.tick(time.monotonic_ns())
+        self.last_answered = stamp
+        self._command(stamp, signal)
+
+    def _switch(self, name: str) -> None:
+        self.pending = None
+        if name != self.law.name:
+            self.get_logger().info(f"law switch {self.law.name} -> {name}")
+            self.law = self.laws[name]
+            self.counts["law_switches"] += 1
+
+    def _command(self, stamp: int, signal: np.ndarray) -> None:
+        """ONE core step: u_k = saturation(law.update(t_k, signal_k)); publish it."""
+        t0 = time.monotonic_ns()
+        try:
+            u = self.saturation.apply(np.array(self.law.update(stamp / NS_PER_S, signal)))
+            ok = bool(np.all(np.isfinite(u)))
+        except Exception as exc:  # noqa: BLE001 - a failed update must not kill the loop
+            self.get_logger().error(f"law {self.law.name} failed at t={stamp / NS_PER_S:g}: {exc}")
+            ok = False
+        if not ok:
+            self.counts["update_failures"] += 1
+            u = self.zero_u
+        else:
+            self.counts["commands"] += 1
+        self.pub.publish(self.encoder.encode(stamp, u))
+        if self.pub_array is not None:
+            self.array_msg.data = array.array("d", u.tobytes())
+            self.pub_array.publish(self.array_msg)
+        self.timing.compute.add((time.monotonic_ns() - t0) / NS_PER_S)
+
+    # ---- reporting -----------------------------------------------------------------
+    def stats(self) -> dict:
+        if not hasattr(self, "counts"):
+            return {}
+        out = dict(self.counts)
+        out["law"] = self.law.name
+        out |= self.timing.as_dict()
+        return out
+
+    def health(self) -> tuple[int, str]:
+        if self.counts["update_failures"]:
+            return 2, f"{self.counts['update_failures']} failed updates (zero command sent)"
+        return 0, f"running law {self.law.name}"
+
+
+def main(argv=None) -> int:
+    """Entry point: ``python -m structctl_ros.nodes.controller``."""
+    return node_main(ControllerNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,181 @@
+"""``estimator``: the design's runtime estimator (``control.runtime.build_estimator``) as a node.
+
+Each ``sensors`` message ``y_k`` is paired with the ``applied`` message of the same stamp
+(``u_{k-1}``, the force held over the interval ending at ``t_k``) in a small bounded
+buffer keyed by stamp; the pair is passed once to ``estimator.update(t_k, y_k, u_{k-1})``
+and ``xhat_k`` is published on ``estimate`` with the same stamp. With
+``applied_topic: ""`` (hardware without force sensing) the last command seen on
+``command_topic`` is used as ``u_{k-1}`` instead.
+
+If the estimator exposes ``innovation`` (p,) and ``innovation_covariance`` (p, p), the
+normalized innovation squared (NIS) is tracked; otherwise it is skipped. A failed update
+(exception or non-finite estimate) publishes a zero estimate (so the state-feedback
+command is zero), resets the estimator and is counted (``update_failures``).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from sensor_msgs.msg import JointState
+
+from structctl_ros.core.errors import ConfigError
+
+from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, LoopTiming, ParamSpec, RingStats,
+                     StructNode, check_rate, load_design_param, load_scenario_param,
+                     main as node_main)
+
+
+class EstimatorNode(StructNode):
+    """State estimator between ``sensors``/``applied`` and ``estimate``."""
+
+    NODE_NAME = "estimator"
+    DESCRIPTION = ("State estimator: pairs sensors y_k with applied u_{k-1} (same stamp), "
+                   "publishes the estimate xhat_k with the same stamp.")
+    PARAMETERS = (
+        ParamSpec("pair_buffer", 64, "max. unpaired samples kept per topic (oldest evicted, counted)"),
+    )
+
+    def configure_node(self) -> None:
+        from structctl_ros.core.control.runtime import build_estimator
+
+        sc = load_scenario_param(str(self.p("config_file")))
+        design = load_design_param(str(self.p("design_file")), sc)
+        check_rate(float(self.p("rate_hz")), sc.dt_s)
+        est = build_estimator(design)
+        if est is None:
+            raise ConfigError("design_file", f"design '{self.p('design_file')}' has no estimator "
+                              "(estimator_kind 'none'); run the controller on sensors "
+                              "(direct output feedback) without this node", source="parameter")
+        self.est = est
+        self.buffer_max = int(self.p("pair_buffer"))
+        if self.buffer_max < 1:
+            raise ConfigError("pair_buffer", f"expected >= 1, got {self.buffer_max}", source="parameter")
+        names_y = [s.name for s in sc.sensors]
+        names_u = [a.name for a in sc.actuators]
+        state_names = list(design.state_names) or [f"x{i}" for i in range(est.n_states)]
+        if len(state_names) != est.n_states:
+            raise ConfigError("design_file", f"design has {len(state_names)} state names for "
+                              f"{est.n_states} estimator states", source="parameter")
+        self.y_decoder = ChannelDecoder(names_y, field="position", counter=self.drops)
+        self.u_decoder = ChannelDecoder(names_u, field="effort", counter=self.drops)
+        self.encoder = JointStateEncoder(state_names, field="position")
+        self.pub = self.make_publisher(JointState, str(self.p("estimate_topic")))
+        applied = str(self.p("applied_topic"))
+        self.use_applied = bool(applied)
+        self.sub_y = self.make_subscription(JointState, str(self.p("sensors_topic")), self._on_sensors)
+        self.sub_u = self.make_subscription(
+            JointState, applied if self.use_applied else str(self.p("command_topic")), self._on_force)
+        self.timing = LoopTiming(0.0 if bool(self.p("lockstep")) else sc.dt_s)
+        self.nis = RingStats()
+        self.zero_x = np.zeros(est.n_states)
+        self._reset()
+
+    def _reset(self) -> None:
+        self.est.reset()
+        self.y_decoder.reset()
+        self.u_decoder.reset()
+        self.pending_y: dict[int, np.ndarray] = {}
+        self.pending_u: dict[int, np.ndarray] = {}
+        self.last_u = np.zeros(self.u_decoder.names.__len__())
+        self.counts = {"updates": 0, "update_failures": 0, "evicted_unpaired": 0}
+
+    def activate_node(self) -> None:
+        self._reset()
+        self.announce_ready_when(lambda: self.pub.get_subscription_count() > 0
+                                 and self.sub_y.get_publisher_count() > 0
+                                 and self.sub_u.get_publisher_count() > 0)
+
+    # ---- message handling ----------------------------------------------------------
+    def _remember(self, buf: dict[int, np.ndarray], stamp: int, values: np.ndarray) -> None:
+        buf[stamp] = values
+        while len(buf) > self.buffer_max:
+            del buf[min(buf)]
+            self.counts["evicted_unpaired"] += 1
+
+    def _on_sensors(self, msg: JointState) -> None:
+        if not self.active:
+            return
+        decoded = self.y_decoder.decode(msg)
+        if decoded is None:
+            return
+        stamp, y = decoded
+        self.timing.tick(time.monotonic_ns())
+        if not self.use_applied:
+            self._update(stamp, y, self.last_u)
+            return
+        u = self.pending_u.pop(stamp, None)
+        if u is None:
+            self._remember(self.pending_y, stamp, y)
+        else:
+            self._update(stamp, y, u)
+
+    def _on_force(self, msg: JointState) -> None:
+        if not self.active:
+            return
+        decoded = self.u_decoder.decode(msg)
+        if decoded is None:
+            return
+        stamp, u = decoded
+        if not self.use_applied:
+            self.last_u = u
+            return
+        y = self.pending_y.pop(stamp, None)
+        if y is None:
+            self._remember(self.pending_u, stamp, u)
+        else:
+            self._update(stamp, y, u)
+
+    def _update(self, stamp: int, y: np.ndarray, u_prev: np.ndarray) -> None:
+        """ONE core step: xhat_k = estimator.update(t_k, y_k, u_{k-1}); publish it."""
+        t0 = time.monotonic_ns()
+        try:
+            xhat = self.est.update(stamp / NS_PER_S, y, u_prev)
+            ok = bool(np.all(np.isfinite(xhat)))
+        except Exception as exc:  # noqa: BLE001 - a failed update must not kill the loop
+            self.get_logger().error(f"estimator update failed at t={stamp / NS_PER_S:g}: {exc}")
+            ok = False
+        if not ok:
+            self.counts["update_failures"] += 1
+            self.est.reset()
+            xhat = self.zero_x
+        else:
+            self.counts["updates"] += 1
+            self._track_nis()
+        self.pub.publish(self.encoder.encode(stamp, xhat))
+        self.timing.compute.add((time.monotonic_ns() - t0) / NS_PER_S)
+
+    def _track_nis(self) -> None:
+        nu = getattr(self.est, "innovation", None)
+        S = getattr(self.est, "innovation_covariance", None)
+        if nu is None or S is None:
+            return
+        try:
+            self.nis.add(float(nu @ np.linalg.solve(S, nu)))
+        except (np.linalg.LinAlgError, ValueError):
+            pass
+
+    # ---- reporting -----------------------------------------------------------------
+    def stats(self) -> dict:
+        if not hasattr(self, "counts"):
+            return {}
+        out = dict(self.counts)
+        out["force_source"] = "applied" if self.use_applied else "last_command"
+        out |= self.timing.as_dict()
+        if self.nis.count:
+            out |= self.nis.summary("nis")
+        return out
+
+    def health(self) -> tuple[int, str]:
+        if self.counts["update_failures"]:
+            return 2, f"{self.counts['update_failures']} failed updates (zero estimate sent)"
+        return 0, "running"
+
+
+def main(argv=None) -> int:
+    """Entry point: ``python -m structctl_ros.nodes.estimator``."""
+    return node_main(EstimatorNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
