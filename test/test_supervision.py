@@ -1,0 +1,269 @@
+"""Unit tests of structctl_ros.core.supervision (no ROS)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from structctl_ros.core.errors import ConfigError
+from structctl_ros.core.supervision import (Fault, SignalCheck, SupervisorStateMachine, Watchdog,
+                                            WatchdogConfig, next_step, next_transition)
+
+DT = 0.001
+NODES = ("estimator", "controller", "plant_sim")
+
+
+def make_watchdog(**kw) -> Watchdog:
+    cfg = dict(period_s=DT, stale_after_periods=10, topics=("sensors", "command"),
+               checks={"sensors": SignalCheck(quantity="displacement", limit=0.05,
+                                              selection=np.array([[1.0, 0.0]])),
+                       "command": SignalCheck(quantity="force", limit=50.0)},
+               nodes=NODES, heartbeat_timeout_s=3.0)
+    cfg.update(kw)
+    return Watchdog(WatchdogConfig(**cfg), t0_s=0.0)
+
+
+# ---------------------------------------------------------------- watchdog: freshness
+def test_stale_topic_detected_after_n_periods_not_before():
+    wd = make_watchdog()
+    for k in range(5):
+        t = k * DT
+        assert wd.update_topic(t, "sensors", [0.0, 0.0]) == []
+        assert wd.update_topic(t, "command", [0.0]) == []
+        assert wd.check(t) == []
+    last = 4 * DT
+    # exactly 10 periods after the last message: not yet stale
+    assert wd.check(last + 10 * DT - 1e-9) == []
+    faults = wd.check(last + 10 * DT + 1e-6)
+    assert sorted((f.kind, f.source) for f in faults) == [("stale", "command"), ("stale", "sensors")]
+    assert all(f.delay_s == pytest.approx(10 * DT + 1e-6) for f in faults)
+    # latched: not reported twice
+    assert wd.check(last + 20 * DT) == []
+    assert ("stale", "sensors") in wd.active
+    # a fresh message clears it
+    wd.update_topic(last + 21 * DT, "sensors", [0.0, 0.0])
+    assert ("stale", "sensors") not in wd.active
+    assert ("stale", "command") in wd.active
+
+
+def test_topic_that_never_arrives_is_stale_counted_from_reset():
+    wd = make_watchdog()
+    wd.reset(1.0)
+    assert wd.check(1.0 + 9 * DT) == []
+    (f1, f2) = wd.check(1.0 + 11 * DT)
+    assert "no message yet" in f1.detail
+    assert f1.delay_s == pytest.approx(11 * DT)
+
+
+def test_fresh_requires_a_message_after_reset():
+    wd = make_watchdog()
+    wd.update_topic(0.0, "sensors", [0.0, 0.0])
+    wd.update_topic(0.0, "command", [0.0])
+    assert wd.fresh()
+    wd.reset(0.5, topics=["command"])
+    assert not wd.fresh()
+    assert wd.fresh(["sensors"])
+    wd.update_topic(0.6, "command", [1.0])
+    assert wd.fresh()
+
+
+# ---------------------------------------------------------------- watchdog: values
+def test_displacement_limit_uses_the_selection():
+    wd = make_watchdog()
+    # second component (a velocity, not selected) is large: no fault
+    assert wd.update_topic(0.0, "sensors", [0.01, 10.0]) == []
+    (f,) = wd.update_topic(DT, "sensors", [-0.06, 0.0])
+    assert (f.kind, f.source) == ("displacement_limit", "sensors")
+    assert "0.06" in f.detail and "0.05" in f.detail
+    assert f.delay_s == pytest.approx(DT)
+    assert not f.recoverable
+
+
+def test_force_limit():
+    wd = make_watchdog()
+    assert wd.update_topic(0.0, "command", [49.0]) == []
+    (f,) = wd.update_topic(DT, "command", [51.0])
+    assert f.kind == "force_limit"
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_values(bad):
+    wd = make_watchdog()
+    wd.update_topic(0.0, "command", [0.0])
+    (f,) = wd.update_topic(2 * DT, "command", [bad])
+    assert (f.kind, f.source) == ("non_finite", "command")
+    assert f.delay_s == pytest.approx(2 * DT)
+    # a NaN message is not a good message: freshness is not refreshed by it
+    assert wd.last_good_s["command"] == 0.0
+
+
+# ---------------------------------------------------------------- watchdog: nodes
+def test_silent_node_and_error_level():
+    wd = make_watchdog(topics=())
+    for n in NODES:
+        wd.update_heartbeat(1.0, n)
+    assert wd.check(3.9) == []
+    wd.update_heartbeat(3.5, "estimator")
+    wd.update_heartbeat(3.5, "plant_sim")
+    (f,) = wd.check(4.1)
+    assert (f.kind, f.source) == ("node_silent", "controller")
+    assert f.delay_s == pytest.approx(3.1)
+    (e,) = wd.update_heartbeat(4.2, "estimator", level=2, message="configure failed: bad design")
+    assert e.kind == "node_error" and "bad design" in e.detail
+
+
+def test_node_state_mismatch():
+    wd = make_watchdog(topics=())
+    wd.expect("controller", "active")
+    assert wd.update_node_state(0.1, "controller", "active") == []
+    (f,) = wd.update_node_state(0.2, "controller", "absent")
+    assert f.kind == "node_state" and "'absent'" in f.detail and f.recoverable
+    wd.update_node_state(0.3, "controller", "active")
+    assert wd.faults_of(["node_state"]) == []
+
+
+# ---------------------------------------------------------------- planning
+def test_next_transition_and_ordered_steps():
+    assert next_transition("unconfigured", "active") == "configure"
+    assert next_transition("inactive", "active") == "activate"
+    assert next_transition("active", "inactive") == "deactivate"
+    assert next_transition("absent", "active") is None
+    assert next_transition("active", "active") is None
+    targets = {n: "active" for n in NODES}
+    observed = {n: "unconfigured" for n in NODES}
+    assert next_step(NODES, observed, targets) == ("estimator", "configure")
+    observed["estimator"] = "active"
+    # plant_sim is not touched before the controller is up
+    assert next_step(NODES, observed, targets) == ("controller", "configure")
+    observed["controller"] = "absent"
+    assert next_step(NODES, observed, targets) is None
+    # deactivation has priority over bring-up
+    observed = {"estimator": "inactive", "controller": "active", "plant_sim": "active"}
+    targets = {"estimator": "active", "controller": "inactive", "plant_sim": "active"}
+    assert next_step(NODES, observed, targets) == ("controller", "deactivate")
+
+
+# ---------------------------------------------------------------- state machine
+def bring_up(sm: SupervisorStateMachine) -> None:
+    assert sm.request_arm(0.0, verdict="stable").accepted
+    assert sm.state == "configuring"
+    assert sm.targets() == {n: "inactive" for n in NODES}
+    sm.on_nodes(0.1, {n: "inactive" for n in NODES}, data_fresh=False, faults_cleared=True)
+    assert sm.state == "armed"
+    assert sm.targets() == {n: "active" for n in NODES}
+    sm.on_nodes(0.2, {n: "active" for n in NODES}, data_fresh=False, faults_cleared=True)
+    assert sm.state == "armed"  # waits for fresh data
+    sm.on_nodes(0.3, {n: "active" for n in NODES}, data_fresh=True, faults_cleared=True)
+    assert sm.state == "running"
+
+
+def test_unstable_design_refused_with_poles():
+    sm = SupervisorStateMachine(NODES)
+    poles = [-1 + 5j, -1 - 5j, 0.25 + 3j, 0.25 - 3j]
+    d = sm.request_arm(0.0, verdict="unstable", poles=poles)
+    assert not d.accepted
+    assert sm.state == "idle"
+    assert "unstable" in d.reason and "0.25+3j" in d.reason and "0.25-3j" in d.reason
+    assert "-1+5j" not in d.reason  # only the offending poles
+    assert sm.log == []
+
+
+def test_bring_up_and_disarm():
+    sm = SupervisorStateMachine(NODES)
+    bring_up(sm)
+    assert [to for (_, _, to, _) in sm.log] == ["configuring", "armed", "running"]
+    assert sm.request_disarm(1.0).accepted
+    assert sm.state == "disarmed" and sm.targets() == {n: "inactive" for n in NODES}
+    assert sm.request_arm(2.0, verdict="stable").accepted
+    assert sm.state == "configuring"
+
+
+def test_failed_configure_disarms():
+    sm = SupervisorStateMachine(NODES)
+    sm.request_arm(0.0, verdict="stable")
+    f = Fault("transition_failed", "controller", "configure failed: design_file missing", 0.1)
+    assert sm.on_faults(0.1, [f])
+    assert sm.state == "disarmed" and "design_file missing" in sm.reason
+
+
+@pytest.mark.parametrize("action", ["zero", "output_feedback"])
+def test_safe_mode_request_is_latched(action):
+    sm = SupervisorStateMachine(NODES, safe_mode_action=action)
+    bring_up(sm)
+    assert sm.request_safe_mode(1.0).accepted
+    assert sm.state == "safe_mode"
+    want = "inactive" if action == "zero" else "active"
+    assert sm.targets()["controller"] == want
+    assert sm.publishes_zero == (action == "zero")
+    sm.on_nodes(1.5, {n: "active" for n in NODES}, data_fresh=True, faults_cleared=True)
+    assert sm.state == "safe_mode"  # latched
+    assert sm.request_arm(2.0, verdict="stable").accepted
+    assert sm.state == "armed"
+
+
+def test_limit_fault_latches_safe_mode():
+    sm = SupervisorStateMachine(NODES)
+    bring_up(sm)
+    sm.on_faults(1.0, [Fault("displacement_limit", "truth", "|q| too large", 1.0)])
+    assert sm.state == "safe_mode" and sm.latched
+    sm.on_nodes(1.5, {n: "active" for n in NODES}, data_fresh=True, faults_cleared=True)
+    assert sm.state == "safe_mode"
+
+
+def test_restarted_controller_is_rearmed():
+    """Kill -> stale command -> safe mode; the new (unconfigured) process is configured
+    (deactivated target in zero mode), then everything re-activated; running on fresh data."""
+    sm = SupervisorStateMachine(NODES, safe_mode_action="zero")
+    wd = make_watchdog()
+    bring_up(sm)
+    for n in NODES:
+        wd.expect(n, sm.targets()[n])
+    t = 1.0
+    wd.update_topic(t, "sensors", [0.0, 0.0])
+    wd.update_topic(t, "command", [0.0])
+    # controller killed: commands stop, its services vanish
+    t += 11 * DT
+    wd.update_topic(t, "sensors", [0.0, 0.0])
+    faults = wd.check(t)
+    assert [(f.kind, f.source) for f in faults] == [("stale", "command")]
+    faults += wd.update_node_state(t, "controller", "absent")
+    assert sm.on_faults(t, faults)
+    assert sm.state == "safe_mode" and not sm.latched
+    targets = sm.targets()
+    assert targets["controller"] == "inactive"
+    observed = {"estimator": "active", "controller": "absent", "plant_sim": "active"}
+    assert next_step(NODES, observed, targets) is None  # nothing to do until it reappears
+    # the new process appears unconfigured
+    observed["controller"] = "unconfigured"
+    wd.update_node_state(t + 0.5, "controller", "unconfigured")
+    assert next_step(NODES, observed, targets) == ("controller", "configure")
+    observed["controller"] = "inactive"
+    for n in NODES:
+        wd.expect(n, targets[n])
+    wd.update_node_state(t + 0.6, "controller", "inactive")
+    wd.reset(t + 0.6, topics=["command"])  # supervisor publishes the zeros itself
+    assert wd.faults_of() == []
+    sm.on_nodes(t + 0.6, observed, data_fresh=False, faults_cleared=not wd.faults_of())
+    assert sm.state == "armed"
+    assert next_step(NODES, observed, sm.targets()) == ("controller", "activate")
+    observed["controller"] = "active"
+    sm.on_nodes(t + 0.7, observed, data_fresh=wd.fresh(), faults_cleared=True)
+    assert sm.state == "armed"  # no command since the restart yet
+    wd.update_topic(t + 0.71, "command", [0.5])
+    wd.update_topic(t + 0.71, "sensors", [0.0, 0.0])
+    sm.on_nodes(t + 0.72, observed, data_fresh=wd.fresh(), faults_cleared=True)
+    assert sm.state == "running"
+    assert [to for (_, _, to, _) in sm.log][-3:] == ["safe_mode", "armed", "running"]
+    assert "stale" in sm.log[-2][3]
+
+
+def test_bad_parameters_raise_config_error():
+    with pytest.raises(ConfigError, match="safe_mode_action"):
+        SupervisorStateMachine(NODES, safe_mode_action="panic")
+    with pytest.raises(ConfigError, match="managed_nodes"):
+        SupervisorStateMachine(["a", "a"])
+    with pytest.raises(ConfigError, match="stale_after_periods"):
+        WatchdogConfig(period_s=DT, stale_after_periods=0)
+    with pytest.raises(ConfigError, match="quantity"):
+        SignalCheck(quantity="speed")
