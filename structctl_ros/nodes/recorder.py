@@ -234,9 +234,7 @@ class RecorderNode(LifecycleNode):
         raw = {}
         for key, default in PARAMETER_DEFAULTS.items():
             value = self.get_parameter(key).value
-            raw[key] = default if value is None else (
-                list(value) if isinstance(default, list) and not isinstance(value, str) else value
-            )
+            raw[key] = default if value is None else value
         return raw
 
     # ------------------------------------------------------------- transitions
