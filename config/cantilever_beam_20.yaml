@@ -33,5 +33,8 @@ simulation:
   seed: 3
 controller:
   method: lqr
+  n_modes: 2                  # control modes 1-2, verify on the 6 retained modes
+  control_weight: 1.0e-3
 estimator:
-  method: kalman
+  method: kalman_bucy
+  process_noise: 1.0e3

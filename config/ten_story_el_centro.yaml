@@ -35,5 +35,7 @@ simulation:
   seed: 7
 controller:
   method: lqr
+  control_weight: 1.0e-8      # R (1/N^2) against Q = twice the modal energy
 estimator:
   method: kalman_bucy
+  process_noise: 1.0e7        # modal force intensity; measurement noise from sensors[].noise_std

@@ -32,5 +32,7 @@ simulation:
   seed: 1
 controller:
   method: lqr
+  control_weight: 1.0e-3
 estimator:
-  method: kalman
+  method: discrete_kalman
+  process_noise: 1.0e3

@@ -29,5 +29,8 @@ simulation:
   seed: 11
 controller:
   method: lqr
+  n_modes: 4                  # control the 4 lowest modes, verify on all 8
+  control_weight: 1.0e-8
 estimator:
   method: kalman_bucy
+  process_noise: 1.0e7

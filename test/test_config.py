@@ -13,7 +13,9 @@ from structctl_ros.core.config import load_config, load_scenario, validate_confi
 from structctl_ros.core.errors import ConfigError
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
-EXAMPLES = sorted(CONFIG_DIR.glob("*.yaml"))
+#: the scenario examples (config/ also holds other YAML files, e.g. Lagrange examples)
+EXAMPLES = [CONFIG_DIR / f for f in ("two_mass.yaml", "ten_story_el_centro.yaml", "cantilever_beam_20.yaml",
+                                     "yang_8_story.yaml")]
 
 SHEAR = {"type": "shear_building", "floors": 20, "mass_kg": 1.0e5, "stiffness_n_m": 1.0e8}
 CHAIN = {"type": "chain", "masses_kg": [2.0, 1.0], "stiffnesses_n_m": [2.0, 1.0]}
@@ -46,8 +48,7 @@ def test_example_config_loads_and_builds(path):
 
 
 def test_expected_examples_exist():
-    names = {p.name for p in EXAMPLES}
-    assert {"two_mass.yaml", "ten_story_el_centro.yaml", "cantilever_beam_20.yaml", "yang_8_story.yaml"} <= names
+    assert all(p.is_file() for p in EXAMPLES)
 
 
 def test_validation_is_idempotent_and_fills_defaults():
@@ -260,7 +261,7 @@ def test_disturbance_normalized_to_named_list():
 @pytest.mark.parametrize("section, value, field, words", [
     ("controller", {"method": "fuzzy"}, "controller.method", "not one of"),
     ("controller", {"method": "lqr", "qq": 1}, "controller.qq", "unknown key"),
-    ("controller", {"method": "none", "r": 1}, "controller.r", "no keys"),
+    ("controller", {"method": "none", "poles": [1]}, "controller.poles", "no keys"),
     ("estimator", {"method": "particle"}, "estimator.method", "not one of"),
     ("estimator", [1], "estimator", "mapping"),
 ])

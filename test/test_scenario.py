@@ -208,9 +208,9 @@ def test_sha256_is_canonical():
 
 def test_saturation_and_design_sections_pass_through():
     sc = build(shear(actuators=[{"name": "a", "dof": 0, "limit_n": 10.0}, {"name": "b", "dof": 1}],
-                     controller={"method": "lqr", "r": 1e-6}, estimator={"method": "kalman_bucy"}))
+                     controller={"method": "lqr", "control_weight": 1e-6}, estimator={"method": "kalman_bucy"}))
     np.testing.assert_array_equal(sc.saturation_n, [10.0, np.inf])
-    assert sc.controller_config == {"method": "lqr", "r": 1e-6}
+    assert sc.controller_config == {"method": "lqr", "control_weight": 1e-6}
     assert sc.estimator_config == {"method": "kalman_bucy"}
     assert sc.n_steps == 1000 and sc.dt_s == pytest.approx(1 / 500)
 

@@ -19,7 +19,7 @@ import numpy as np
 from .errors import ConfigError, SimulationError
 from .simulate import DiscretePlant
 
-__all__ = ["ClosedLoopResult", "simulate_closed_loop", "physical_displacement", "runtime_for"]
+__all__ = ["ClosedLoopResult", "simulate_closed_loop", "physical_displacement", "runtime_for", "design_for"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +122,18 @@ def runtime_for(scenario, design, law: str | None):
     control_law = runtime.build_law(design, law)
     saturation = runtime.Saturation(scenario.saturation_n, n_inputs=scenario.discrete.n_inputs)
     return estimator, control_law, saturation
+
+
+def design_for(scenario, **overrides):
+    """Design the scenario's ``controller`` / ``estimator`` sections (``design_from_model``).
+
+    ``overrides`` replace keyword arguments of :func:`~structctl_ros.core.scenario.design_arguments`.
+    """
+    from .control.design import design_from_model
+    from .scenario import design_arguments
+
+    plant, kwargs = design_arguments(scenario, **overrides)
+    return design_from_model(plant, **kwargs)
 
 
 def simulate_closed_loop(scenario, design=None, *, law: str | None = None,

@@ -176,22 +176,21 @@ _SIMULATION = Record({
     "seed": Number(default=0, integer=True, minimum=0, maximum=2**63 - 1),
 }, default={})
 
-#: controller methods and the keys each accepts (values are passed on unchecked)
+#: keys every controller method accepts (see ``scenario.design_arguments``)
+_COMMON_CONTROLLER_KEYS = ("modes", "n_modes", "verify_modes", "extra_laws", "allow_unstable", "stability_tol")
+#: controller methods (``control.design.METHODS``) and the keys each accepts (values passed on)
 CONTROLLER_METHODS: dict[str, tuple[str, ...]] = {
     "none": (),
-    "lqr": ("q_displacement", "q_velocity", "Q", "r", "R", "weighting", "discrete"),
-    "modal_lqr": ("modes", "q_displacement", "q_velocity", "r", "R", "discrete"),
-    "pole_placement": ("poles", "damping_ratio", "frequency_scale", "method", "discrete"),
-    "imsc": ("modes", "q_displacement", "q_velocity", "r", "gains", "discrete"),
-    "output_feedback": ("gain", "gains", "kind", "direct", "discrete"),
+    "lqr": _COMMON_CONTROLLER_KEYS + ("state_weight", "control_weight"),
+    "imsc": _COMMON_CONTROLLER_KEYS + ("control_weight",),
+    "pole_placement": _COMMON_CONTROLLER_KEYS + ("poles",),
+    "output_feedback": _COMMON_CONTROLLER_KEYS + ("output_gain",),
 }
-#: estimator methods and the keys each accepts
+#: estimator methods (``control.design.ESTIMATORS``) and the keys each accepts
 ESTIMATOR_METHODS: dict[str, tuple[str, ...]] = {
     "none": (),
-    "full_state": (),
-    "kalman": ("process_noise", "measurement_noise", "W", "V", "discrete", "modes"),
-    "kalman_bucy": ("process_noise", "measurement_noise", "W", "V", "modes"),
-    "luenberger": ("poles", "speedup", "modes", "discrete"),
+    "kalman_bucy": ("process_noise", "measurement_noise"),
+    "discrete_kalman": ("process_noise", "measurement_noise"),
 }
 
 

@@ -308,3 +308,107 @@ def build(cfg: Mapping, *, source_path=None) -> Scenario:
         controller_config=dict(cfg["controller"]), estimator_config=dict(cfg["estimator"]),
         source_path=None if source_path is None else str(source_path),
     )
+
+
+# --------------------------------------------------------------------------- design inputs
+#: largest verification model built by default (modes of the full structure)
+MAX_VERIFY_MODES = 50
+
+
+def _mode_list(value, field: str, n: int) -> list[int]:
+    if not isinstance(value, (list, tuple)) or not value:
+        raise ConfigError(field, f"expected a non-empty list of 1-based mode numbers, got {value!r}")
+    out = []
+    for i, mode in enumerate(value):
+        if isinstance(mode, bool) or not isinstance(mode, int) or not 1 <= mode <= n:
+            raise ConfigError(index(field, i), f"{mode!r} is outside 1..{n}")
+        out.append(mode - 1)
+    if len(set(out)) != len(out):
+        raise ConfigError(field, f"expected distinct mode numbers, got {value!r}")
+    return out
+
+
+def _count(value, field: str, n: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= n:
+        raise ConfigError(field, f"{value!r} is outside 1..{n}")
+    return value
+
+
+def design_arguments(scenario: Scenario, **overrides) -> tuple[object, dict]:
+    """``(plant, kwargs)`` for ``control.design.design_from_model(plant, **kwargs)``.
+
+    ``plant`` is the modal verification model (``controller.verify_modes`` modes; default:
+    the scenario's retained modes for modal models, else all DOFs up to
+    ``MAX_VERIFY_MODES``). Config keys map to keyword arguments: ``modes`` (1-based) or
+    ``n_modes`` (the lowest ones; default all verification modes) -> ``controlled_modes``;
+    ``estimator.method`` -> ``estimator``; ``measurement_noise`` defaults to
+    ``diag(noise_std^2 dt_s)`` (so that the sampled variance is ``noise_std^2``; channels
+    with zero noise get ``1e-6`` of the largest); ``input_limits`` are the finite
+    ``actuators[i].limit_n``; everything else passes through unchanged. ``overrides``
+    replace keyword arguments (before the noise normalization).
+
+    Raises
+    ------
+    ConfigError
+        ``controller.method: none`` or out-of-range mode numbers.
+    """
+    from . import modal, statespace
+
+    ctrl, est = dict(scenario.controller_config), dict(scenario.estimator_config)
+    if ctrl["method"] == "none":
+        raise ConfigError("controller.method", "'none' has no design; choose one of lqr, imsc, "
+                                               "pole_placement, output_feedback")
+    model = scenario.structure
+    if "verify_modes" in ctrl:
+        n_verify = _count(ctrl.pop("verify_modes"), "controller.verify_modes", model.n_dof)
+    elif scenario.continuous.coordinates == "modal":
+        n_verify = scenario.continuous.n_states // 2
+    else:
+        n_verify = min(model.n_dof, MAX_VERIFY_MODES)
+    with _field("controller"):
+        basis = modal.modal_analysis(model, n_modes=n_verify)
+        plant = statespace.modal_state_space(model, basis, scenario.actuators, scenario.sensors)
+    if "modes" in ctrl:
+        if "n_modes" in ctrl:
+            raise ConfigError("controller.n_modes", "give at most one of modes, n_modes")
+        controlled = _mode_list(ctrl.pop("modes"), "controller.modes", n_verify)
+    else:
+        controlled = list(range(_count(ctrl.pop("n_modes", n_verify), "controller.n_modes", n_verify)))
+    std = np.asarray(scenario.sensor_noise_std, dtype=float)
+    floor = 1e-6 * (float(std.max()) if std.size and std.max() > 0 else 1.0)
+    kwargs = {
+        "controlled_modes": controlled,
+        "dt_s": scenario.dt_s,
+        "method": ctrl.pop("method"),
+        "estimator": est.pop("method"),
+        "measurement_noise": np.diag(np.maximum(std, floor) ** 2 * scenario.dt_s) if std.size else 1.0,
+        "config_sha256": scenario.config_sha256,
+        "description": scenario.name,
+    }
+    sat = np.asarray(scenario.saturation_n, dtype=float)
+    if sat.size and np.all(np.isfinite(sat)):
+        kwargs["input_limits"] = sat.copy()
+    kwargs.update(ctrl)
+    kwargs.update(est)
+    kwargs.update(overrides)
+    _normalize_noise(kwargs)
+    return plant, kwargs
+
+
+def _normalize_noise(kwargs: dict) -> None:
+    """Scale ``process_noise`` and ``measurement_noise`` jointly so that ``max|Rv| = 1``.
+
+    The steady-state Kalman gain is invariant under ``(Qw, Rv) -> (a Qw, a Rv)``
+    (``P -> a P``); the scaling keeps physically small intensities (e.g. ``1e-11 m^2 s``)
+    clear of the absolute definiteness tolerance of the Riccati checks.
+    """
+    try:
+        rv = np.asarray(kwargs["measurement_noise"], dtype=float)
+        qw = np.asarray(kwargs.get("process_noise", 1.0), dtype=float)
+    except (TypeError, ValueError):
+        return  # let design_from_model report the malformed value
+    top = float(np.max(np.abs(rv))) if rv.size else 0.0
+    if not np.isfinite(top) or top <= 0.0:
+        return
+    kwargs["measurement_noise"] = rv / top
+    kwargs["process_noise"] = qw / top
