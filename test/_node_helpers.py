@@ -1,0 +1,161 @@
+"""Test helpers for the node suite: node processes (killed by process group) and a ROS client."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+REPO = Path(__file__).resolve().parents[1]
+TIMEOUT_S = 60.0   # generous upper bound for waits (never a pass/fail timing threshold)
+
+
+def node_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+class Processes:
+    """Start processes in their own process groups; ``kill_all`` leaves no orphans."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = Path(log_dir)
+        self.procs: list[tuple[subprocess.Popen, Any]] = []
+
+    def start(self, args: list[str], name: str) -> subprocess.Popen:
+        log = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115
+        proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=node_env(),
+                                start_new_session=True, cwd=REPO)
+        self.procs.append((proc, log))
+        return proc
+
+    def node(self, node: str, params: dict[str, Any], *, autostart: bool = False) -> subprocess.Popen:
+        args = [sys.executable, "-m", f"structctl_ros.nodes.{node}"]
+        if autostart:
+            args.append("--autostart")
+        args.append("--ros-args")
+        for key, value in params.items():
+            if isinstance(value, bool):
+                value = "true" if value else "false"
+            args += ["-p", f"{key}:={value}"]
+        return self.start(args, node)
+
+    def log(self, name: str) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def kill_all(self) -> None:
+        for sig, wait_s in ((signal.SIGINT, 10.0), (signal.SIGKILL, 5.0)):
+            for proc, _ in self.procs:
+                if proc.poll() is None:
+                    try:
+                        os.killpg(proc.pid, sig)
+                    except ProcessLookupError:
+                        pass
+            for proc, _ in self.procs:
+                try:
+                    proc.wait(timeout=wait_s)
+                except subprocess.TimeoutExpired:
+                    pass
+        for proc, log in self.procs:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            log.close()
+
+
+def run_cli(args: list[str], procs: Processes, name: str = "structctl") -> tuple[int, str]:
+    """Run ``structctl ...`` in its own process group; returns (exit code, stdout)."""
+    out_path = procs.log_dir / f"{name}.out"
+    with open(out_path, "wb") as out, open(procs.log_dir / f"{name}.err", "wb") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "structctl_ros.cli", *args], stdout=out, stderr=err,
+                                env=node_env(), start_new_session=True, cwd=REPO)
+        procs.procs.append((proc, open(os.devnull, "wb")))
+        code = proc.wait(timeout=600)
+    return code, out_path.read_text()
+
+
+class RosClient:
+    """An rclpy node in the test process: services, topics, waits with timeouts."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("structctl_test_client", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.diagnostics: dict[str, Any] = {}
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from structctl_ros.nodes.common import diagnostics_qos
+
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, diagnostics_qos())
+
+    def _on_diag(self, msg) -> None:
+        for status in msg.status:
+            self.diagnostics[status.name.lstrip("/")] = status
+
+    def diag_values(self, node: str) -> dict[str, str]:
+        status = self.diagnostics.get(node)
+        return {} if status is None else {kv.key: kv.value for kv in status.values}
+
+    def spin_until(self, predicate: Callable[[], bool], timeout_s: float = TIMEOUT_S) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return predicate()
+
+    def call(self, srv_type, name: str, request, timeout_s: float = TIMEOUT_S):
+        client = self.node.create_client(srv_type, name)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout_s), f"service {name} not available"
+            future = client.call_async(request)
+            assert self.spin_until(future.done, timeout_s), f"service {name} did not answer"
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def get_state(self, node: str) -> str:
+        from lifecycle_msgs.srv import GetState
+
+        return self.call(GetState, f"/{node}/get_state", GetState.Request()).current_state.label
+
+    def change_state(self, node: str, label: str) -> bool:
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        req = ChangeState.Request(transition=Transition(label=label))
+        return bool(self.call(ChangeState, f"/{node}/change_state", req).success)
+
+    def set_parameter(self, node: str, name: str, value: str) -> tuple[bool, str]:
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        prm = Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))
+        res = self.call(SetParameters, f"/{node}/set_parameters", SetParameters.Request(parameters=[prm]))
+        return bool(res.results[0].successful), res.results[0].reason
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def read_json(path: Path) -> dict:
+    return json.loads(Path(path).read_text())
