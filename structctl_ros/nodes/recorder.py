@@ -306,9 +306,10 @@ class RecorderNode(LifecycleNode):
         if self.writer is not None:
             summary = self.writer.close()
             self.writer = None
-            self.get_logger().info(
-                f"bag closed: {summary.message_count} messages in {len(summary.files)} file(s)"
-            )
+            if self.context.ok():
+                self.get_logger().info(
+                    f"bag closed: {summary.message_count} messages in {len(summary.files)} file(s)"
+                )
 
     def _wanted(self, name: str) -> bool:
         assert self.config is not None
