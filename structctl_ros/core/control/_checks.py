@@ -63,7 +63,7 @@ def weight(name: str, value, n: int) -> np.ndarray:
 
 
 def symmetric(name: str, arr: np.ndarray) -> np.ndarray:
-    scale = max(1.0, float(np.max(np.abs(arr)))) if arr.size else 1.0
+    scale = float(np.max(np.abs(arr))) if arr.size else 0.0
     asym = float(np.max(np.abs(arr - arr.T))) if arr.size else 0.0
     if asym > SYM_RTOL * scale:
         raise DesignError(f"{name}: expected a symmetric matrix, got max |{name} - {name}^T| = {asym:.3g}")
@@ -74,7 +74,7 @@ def psd(name: str, arr: np.ndarray) -> np.ndarray:
     """Symmetric positive semidefinite (eigenvalues >= -tol * max|eig|)."""
     arr = symmetric(name, arr)
     eig = np.linalg.eigvalsh(arr)
-    tol = SYM_RTOL * max(1.0, float(np.max(np.abs(eig))))
+    tol = SYM_RTOL * float(np.max(np.abs(eig)))
     if eig[0] < -tol:
         raise DesignError(
             f"{name}: expected symmetric positive semidefinite, got smallest eigenvalue {eig[0]:.6g}")
@@ -85,8 +85,9 @@ def pd(name: str, arr: np.ndarray) -> np.ndarray:
     """Symmetric positive definite."""
     arr = symmetric(name, arr)
     eig = np.linalg.eigvalsh(arr)
-    tol = SYM_RTOL * max(1.0, float(np.max(np.abs(eig))))
-    if eig[0] <= tol:
+    # relative: a weight of 1e-10 is as valid as one of 1e10
+    tol = SYM_RTOL * float(np.max(np.abs(eig)))
+    if not np.all(np.isfinite(eig)) or eig[0] <= tol or eig[-1] <= 0.0:
         raise DesignError(
             f"{name}: expected symmetric positive definite, got smallest eigenvalue {eig[0]:.6g}")
     return arr
