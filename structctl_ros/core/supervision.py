@@ -282,9 +282,10 @@ class Watchdog:
         if self.expected.get(node) in (None, self.node_state.get(node)):
             self._clear("node_state", node)
 
-    def check(self, t_s: float, *, topics: Iterable[str] | None = None) -> list[Fault]:
+    def check(self, t_s: float, *, topics: Iterable[str] | None = None,
+              nodes: Iterable[str] | None = None) -> list[Fault]:
         """Periodic check at ``t_s``: stale topics (all watched, or only ``topics``) and
-        silent nodes. Returns the new faults."""
+        silent nodes (all watched, or only ``nodes``). Returns the new faults."""
         out: list[Fault] = []
         t_s = float(t_s)
         limit = self.config.stale_after_s
@@ -296,7 +297,7 @@ class Watchdog:
                 what = "no message yet" if last is None else f"last message {age:.3g} s ago"
                 self._raise(out, "stale", topic, f"{what} (> {self.config.stale_after_periods:g} periods "
                             f"= {limit:.3g} s)", t_s, ref)
-        for node in self.config.nodes:
+        for node in (self.config.nodes if nodes is None else nodes):
             last = self.last_heartbeat_s.get(node)
             ref = last if last is not None else self.start_s
             if t_s - ref > self.config.heartbeat_timeout_s:

@@ -1,0 +1,548 @@
+"""``supervisor``: lifecycle manager, watchdog and diagnostics aggregator of the node suite.
+
+The supervisor is itself a lifecycle node (:class:`~structctl_ros.nodes.common.StructNode`),
+started with ``--autostart``: its parameters are validated in ``configure`` (a bad value
+fails the transition and the process exits 1 with the reason) and it gets the common
+``--help``, parameter handling and final statistics for free. Once active it manages the
+other nodes; nothing manages the supervisor.
+
+Per poll tick (``poll_period_s``) the node makes ONE pass over the core objects of
+:mod:`structctl_ros.core.supervision`: observed lifecycle states (async
+``<node>/get_state``) and topic / heartbeat times go into the :class:`Watchdog`; its faults
+into the :class:`SupervisorStateMachine`; the machine's target states through
+:func:`next_step` into at most one async ``<node>/change_state`` call (chained at once on
+success, so a bring-up does not wait for the poll period). Nothing blocks the executor.
+
+Safe mode (``safe_mode_action``):
+``zero``
+    the controller is deactivated and the supervisor answers every ``sensors`` sample
+    with a zero command stamped like the sample (the plant's ZOH applies it at once, in
+    real time and in lockstep). Its own zero commands are not counted as controller data.
+``output_feedback``
+    the controller's ``law`` parameter is set to ``output_feedback`` through
+    ``<controller>/set_parameters``; the previous law (from the controller's diagnostics)
+    is restored when the suite is running again.
+
+Data topics are subscribed BEST_EFFORT, depth 10: a watchdog must never exert
+back-pressure on the control loop, and a sample it misses does not matter.
+
+``/diagnostics``: the supervisor ignores any array that contains its own status (its own
+aggregated output, so no feedback loop) and re-publishes one array with its own status
+(name = its fully qualified name) followed by one status per managed node named
+``<supervisor>/<node>``, carrying the node's latest key/values (timing, drops, ...) plus
+``lifecycle_state`` and ``heartbeat_age_s``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from structctl_ros.core.errors import ConfigError
+from structctl_ros.core.supervision import (Fault, SignalCheck, SupervisorStateMachine, Watchdog,
+                                            WatchdogConfig, next_step)
+
+from .common import (JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, load_design_param,
+                     load_scenario_param, main as node_main, sensor_qos, stamp_to_ns, _kv)
+
+TRANSITION_IDS = {"configure": Transition.TRANSITION_CONFIGURE,
+                  "activate": Transition.TRANSITION_ACTIVATE,
+                  "deactivate": Transition.TRANSITION_DEACTIVATE}
+TRANSITION_RESULT = {"configure": "inactive", "activate": "active", "deactivate": "inactive"}
+TOPIC_FIELDS = {"sensors": "position", "estimate": "position", "truth": "position",
+                "command": "effort", "applied": "effort"}
+RECENT = 20
+
+
+def _now() -> float:
+    return time.monotonic()
+
+
+class SupervisorNode(StructNode):
+    """Brings the suite up in order, watches it, falls back to safe mode, re-arms."""
+
+    NODE_NAME = "supervisor"
+    DESCRIPTION = ("Supervisor: configures/activates the managed nodes in order, watches topic "
+                   "freshness, limits and node liveness, safe mode, aggregated /diagnostics.")
+    PARAMETERS = (
+        ParamSpec("managed_nodes", ["estimator", "controller", "plant_sim"],
+                  "nodes to manage, in bring-up order"),
+        ParamSpec("controller_node", "controller", "name of the controller among managed_nodes"),
+        ParamSpec("auto_arm", True, "arm at activation (configure -> activate all in order)"),
+        ParamSpec("safe_mode_action", "zero", "zero | output_feedback"),
+        ParamSpec("watch_topics", "", "comma-separated topics (sensors, estimate, command, applied, "
+                  "truth) whose freshness is watched; empty = sensors, command (+ estimate if the "
+                  "estimator is managed)"),
+        ParamSpec("stale_after_periods", 100.0, "a watched topic silent for this many sample periods is stale"),
+        ParamSpec("displacement_limit_m", 0.0, "limit on |displacement| (0 = off)"),
+        ParamSpec("displacement_source", "sensors", "sensors (displacement channels) | truth (all DOFs)"),
+        ParamSpec("force_limit_n", 0.0, "limit on |command| (0 = off)"),
+        ParamSpec("heartbeat_timeout_s", 3.0, "a managed node without diagnostics for longer is silent"),
+        ParamSpec("poll_period_s", 0.1, "period of get_state polling and watchdog checks"),
+        ParamSpec("service_timeout_s", 2.0, "a lifecycle/parameter call unanswered for longer fails"),
+        ParamSpec("bringup_timeout_s", 60.0, "configuring/armed longer than this -> disarmed"),
+        ParamSpec("truth_topic", "truth", "JointState: plant state (only read with displacement_source truth)"),
+    )
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.sm: SupervisorStateMachine | None = None
+        self._clients: list[Any] = []
+        self._srv = [self.create_service(Trigger, f"~/{name}", getattr(self, f"_srv_{name}"))
+                     for name in ("arm", "disarm", "safe_mode")]
+
+    # ---- configuration -------------------------------------------------------------
+    def _positive(self, name: str) -> float:
+        value = float(self.p(name))
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(name, f"expected a positive number, got {value}", source="parameter")
+        return value
+
+    def _limit(self, name: str) -> float:
+        value = float(self.p(name))
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(name, f"expected >= 0 (0 = off), got {value}", source="parameter")
+        return value if value > 0 else math.inf
+
+    def configure_node(self) -> None:
+        from structctl_ros.core.closed_loop import physical_displacement
+
+        sc = load_scenario_param(str(self.p("config_file")))
+        self.design = load_design_param(str(self.p("design_file")), sc)
+        self.scenario = sc
+        nodes = [str(n) for n in self.p("managed_nodes")]
+        controller = str(self.p("controller_node"))
+        action = str(self.p("safe_mode_action"))
+        self.sm = None
+        sm = SupervisorStateMachine(nodes, controller=controller, safe_mode_action=action)
+        if controller not in nodes:
+            raise ConfigError("controller_node", f"{controller!r} is not in managed_nodes {nodes}",
+                              source="parameter")
+        if action == "output_feedback" and "output_feedback" not in self.design.gains:
+            raise ConfigError("safe_mode_action", "'output_feedback' needs an output_feedback law in "
+                              f"the design, which offers {sorted(self.design.gains)} (add "
+                              "extra_laws: [output_feedback] to the controller config)", source="parameter")
+        topics = self._watch_topics(nodes)
+        source = str(self.p("displacement_source"))
+        if source not in ("sensors", "truth"):
+            raise ConfigError("displacement_source", f"expected 'sensors' or 'truth', got {source!r}",
+                              source="parameter")
+        disp_limit, force_limit = self._limit("displacement_limit_m"), self._limit("force_limit_n")
+        checks = {"command": SignalCheck(quantity="force", limit=force_limit)}
+        if source == "truth":
+            sel = physical_displacement(sc, np.eye(sc.discrete.n_states)).T  # (n_dof, ns)
+            checks["truth"] = SignalCheck(quantity="displacement", limit=disp_limit, selection=sel)
+        else:
+            rows = [i for i, s in enumerate(sc.sensors) if s.kind == "displacement"]
+            sel = np.eye(len(sc.sensors))[rows]
+            checks["sensors"] = SignalCheck(quantity="displacement", limit=disp_limit, selection=sel)
+        self.wd_config = WatchdogConfig(period_s=sc.dt_s, stale_after_periods=self._positive("stale_after_periods"),
+                                        topics=tuple(topics), checks=checks, nodes=tuple(nodes),
+                                        heartbeat_timeout_s=self._positive("heartbeat_timeout_s"))
+        self.poll_s = self._positive("poll_period_s")
+        self.service_timeout_s = self._positive("service_timeout_s")
+        self.bringup_timeout_s = self._positive("bringup_timeout_s")
+        self.nodes, self.controller, self.action = nodes, controller, action
+        self.ns = self.get_namespace().rstrip("/")
+        self.fqn = {n: f"{self.ns}/{n}" for n in nodes}
+        self.by_fqn = {v: k for k, v in self.fqn.items()}
+
+        self.watchdog = Watchdog(self.wd_config, t0_s=_now())
+        self.sm = sm
+        self.observed: dict[str, str] = {n: "absent" for n in nodes}
+        self.node_status: dict[str, tuple[float, DiagnosticStatus]] = {}
+        self.faults: list[Fault] = []
+        self.transitions: list[tuple[float, str, str, bool]] = []
+        self.state_since = _now()
+        self._pending_state: dict[str, tuple[Any, float]] = {}
+        self._pending_change: tuple[str, str, Any, float] | None = None
+        self._pending_param: tuple[str, Any, float] | None = None
+        self._law_set: str | None = None
+        self._saved_law: str | None = None
+        self._last_sensor_stamp = -1
+        self._last_zero_stamp = -1
+        self.arm_refusal: str | None = None
+        self._clients = []
+        self.get_state = {n: self._client(GetState, f"{n}/get_state") for n in nodes}
+        self.change_state = {n: self._client(ChangeState, f"{n}/change_state") for n in nodes}
+        self.set_params = self._client(SetParameters, f"{controller}/set_parameters")
+
+        qos = sensor_qos(10, "best_effort")
+        self.make_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, diagnostics_qos())
+        subscribed = set(topics) | set(checks) | {"sensors"}
+        for key in sorted(subscribed):
+            topic = str(self.p("truth_topic" if key == "truth" else f"{key}_topic"))
+            self.make_subscription(JointState, topic, lambda msg, key=key: self._on_data(key, msg), qos)
+        self.zero_encoder = JointStateEncoder([a.name for a in sc.actuators], field="effort")
+        self.zero_u = np.zeros(len(sc.actuators))
+        self.pub_command = self.make_publisher(JointState, str(self.p("command_topic")))
+
+    def _watch_topics(self, nodes: list[str]) -> list[str]:
+        raw = str(self.p("watch_topics")).strip()
+        if not raw:
+            return ["sensors", "command"] + (["estimate"] if "estimator" in nodes else [])
+        topics = [t.strip() for t in raw.split(",") if t.strip()]
+        bad = [t for t in topics if t not in TOPIC_FIELDS]
+        if bad:
+            raise ConfigError("watch_topics", f"unknown topic(s) {bad}; expected some of "
+                              f"{sorted(TOPIC_FIELDS)}", source="parameter")
+        return topics
+
+    def _client(self, srv_type, name: str):
+        client = self.create_client(srv_type, name)
+        self._clients.append(client)
+        return client
+
+    def cleanup_node(self) -> None:
+        for client in self._clients:
+            self.destroy_client(client)
+        self._clients = []
+        self.sm = None
+
+    def activate_node(self) -> None:
+        self.watchdog.reset(_now())
+        self.make_timer(self.poll_s, self._tick)
+        if bool(self.p("auto_arm")):
+            ok, reason = self._arm("auto_arm")
+            if not ok:
+                self.get_logger().error(reason)
+
+    def deactivate_node(self) -> None:
+        pass  # the poll timer checks self.active
+
+    # ---- operator requests -----------------------------------------------------------
+    def _arm(self, why: str) -> tuple[bool, str]:
+        d = self.sm.request_arm(_now(), verdict=self.design.stability, poles=self.design.closed_loop_poles)
+        self.arm_refusal = None if d.accepted else d.reason
+        if d.accepted:
+            self.watchdog.clear_latched()
+            self._after_request()
+        return d.accepted, d.reason
+
+    def _after_request(self) -> None:
+        self._on_state_change()
+        self._reconcile()
+        self.publish_diagnostics()
+
+    def _reply(self, response, ok: bool, message: str):
+        response.success, response.message = bool(ok), message
+        (self.get_logger().info if ok else self.get_logger().warning)(message)
+        return response
+
+    def _not_ready(self, response):
+        return self._reply(response, False, "supervisor is not active (configure and activate it first)")
+
+    def _srv_arm(self, request, response):
+        if self.sm is None or not self.active:
+            return self._not_ready(response)
+        return self._reply(response, *self._arm("arm service"))
+
+    def _srv_disarm(self, request, response):
+        if self.sm is None or not self.active:
+            return self._not_ready(response)
+        d = self.sm.request_disarm(_now(), "disarm requested")
+        self._after_request()
+        return self._reply(response, d.accepted, d.reason)
+
+    def _srv_safe_mode(self, request, response):
+        if self.sm is None or not self.active:
+            return self._not_ready(response)
+        d = self.sm.request_safe_mode(_now(), "safe mode requested")
+        if d.accepted:
+            self._after_request()
+        return self._reply(response, d.accepted, d.reason)
+
+    # ---- inputs ----------------------------------------------------------------------
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        if self.sm is None:
+            return
+        own = self.get_fully_qualified_name()
+        if any(s.name == own or s.name.startswith(own + "/") for s in msg.status):
+            return  # our own aggregate: never feed it back
+        t = _now()
+        for status in msg.status:
+            node = self.by_fqn.get(status.name)
+            if node is None:
+                continue
+            self.node_status[node] = (t, status)
+            level = status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
+            self._handle(self.watchdog.update_heartbeat(t, node, level=level, message=status.message))
+
+    def _on_data(self, key: str, msg: JointState) -> None:
+        if self.sm is None:
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        if key == "command" and stamp <= self._last_zero_stamp:
+            return  # our own zero command (or older)
+        if key == "sensors":
+            self._last_sensor_stamp = stamp
+            if self.sm.publishes_zero and stamp > self._last_zero_stamp:
+                self._last_zero_stamp = stamp
+                self.pub_command.publish(self.zero_encoder.encode(stamp, self.zero_u))
+            if key not in self.wd_config.topics and key not in self.wd_config.checks:
+                return
+        values = np.array(getattr(msg, TOPIC_FIELDS[key]), dtype=np.float64)
+        self._handle(self.watchdog.update_topic(_now(), key, values))
+
+    # ---- the poll tick: ONE pass over the core objects -------------------------------
+    def _tick(self) -> None:
+        if not self.active or self.sm is None:
+            return
+        t = _now()
+        self._poll_states(t)
+        faults: list[Fault] = []
+        state = self.sm.state
+        if state in ("running", "safe_mode"):
+            topics = [x for x in self.wd_config.topics if not (self.sm.publishes_zero and x == "command")]
+            faults += self.watchdog.check(t, topics=topics)
+        if state in ("armed", "running", "safe_mode"):
+            faults += self.watchdog.check(t, topics=(), nodes=self.nodes)
+        if state in ("configuring", "armed") and t - self.state_since > self.bringup_timeout_s:
+            late = [f"{n}={self.observed[n]}" for n in self.nodes if self.observed[n] != "active"]
+            faults.append(Fault("transition_failed", "supervisor", f"bring-up not finished within "
+                                f"{self.bringup_timeout_s:g} s in state {state!r}: {', '.join(late) or 'no fresh data'}",
+                                t, t - self.state_since))
+        self._handle(faults)
+        self._advance(t)
+
+    def _advance(self, t: float) -> None:
+        watched = [x for x in self.wd_config.topics if not (self.sm.publishes_zero and x == "command")]
+        changed = self.sm.on_nodes(t, self.observed, data_fresh=self.watchdog.fresh(watched),
+                                   faults_cleared=not self.watchdog.faults_of())
+        if changed:
+            self._on_state_change()
+        self._reconcile()
+        self._sync_law(t)
+
+    def _handle(self, faults: list[Fault]) -> None:
+        if not faults:
+            return
+        for f in faults:
+            self.faults.append(f)
+            self.get_logger().error(f"fault {f} (detected {f.delay_s:.4g} s after the last good message)")
+        if self.sm.on_faults(faults[0].t_s, faults):
+            self._on_state_change()
+            self._reconcile()
+
+    def _on_state_change(self) -> None:
+        t = _now()
+        self.state_since = t
+        state = self.sm.state
+        targets = self.sm.targets()
+        for n in self.nodes:
+            self.watchdog.expect(n, targets.get(n) if state in ("running", "safe_mode") else None)
+        if state == "armed":
+            self.watchdog.reset(t, topics=self.wd_config.topics)
+        if state == "safe_mode":
+            if self.sm.publishes_zero:
+                self.watchdog.reset(t, topics=["command"])
+            elif self._saved_law is None:
+                self._saved_law = self._controller_law() or self.design.default_law
+        self.get_logger().info(f"state {state}: {self.sm.reason}")
+        self.publish_diagnostics()
+
+    # ---- lifecycle calls -------------------------------------------------------------
+    def _poll_states(self, t: float) -> None:
+        for node in self.nodes:
+            pending = self._pending_state.get(node)
+            if pending is not None:
+                if t - pending[1] > self.service_timeout_s:
+                    del self._pending_state[node]
+                    self._observe(t, node, "unresponsive")
+                continue
+            client = self.get_state[node]
+            if not client.service_is_ready():
+                self._observe(t, node, "absent")
+                continue
+            future = client.call_async(GetState.Request())
+            self._pending_state[node] = (future, t)
+            future.add_done_callback(lambda fut, node=node: self._on_get_state(node, fut))
+
+    def _on_get_state(self, node: str, future) -> None:
+        if self._pending_state.get(node, (None,))[0] is not future:
+            return  # timed out meanwhile
+        del self._pending_state[node]
+        result = future.result()
+        if result is not None and self.sm is not None:
+            self._observe(_now(), node, str(result.current_state.label))
+            self._advance(_now())
+
+    def _observe(self, t: float, node: str, label: str) -> None:
+        if label != "active" and node == self.controller:
+            self._law_set = None  # a restarted controller comes back with its own law
+        self.observed[node] = label
+        self._handle(self.watchdog.update_node_state(t, node, label))
+
+    def _reconcile(self) -> None:
+        if self._pending_change is not None or self.sm is None:
+            return
+        step = next_step(self.nodes, self.observed, self.sm.targets())
+        if step is None:
+            return
+        node, transition = step
+        client = self.change_state[node]
+        if not client.service_is_ready():
+            return
+        request = ChangeState.Request()
+        request.transition.id = TRANSITION_IDS[transition]
+        future = client.call_async(request)
+        self._pending_change = (node, transition, future, _now())
+        future.add_done_callback(lambda fut: self._on_change_state(node, transition, fut))
+
+    def _on_change_state(self, node: str, transition: str, future) -> None:
+        pending = self._pending_change
+        if pending is None or pending[2] is not future or self.sm is None:
+            return
+        self._pending_change = None
+        t = _now()
+        result = future.result()
+        ok = bool(result is not None and result.success)
+        self.transitions.append((t, node, transition, ok))
+        if ok:
+            self.get_logger().info(f"{node}: {transition} ok")
+            self._observe(t, node, TRANSITION_RESULT[transition])
+        else:
+            last = self.node_status.get(node)
+            why = f": {last[1].message}" if last is not None and last[1].level[0] >= 2 else ""
+            self._handle([Fault("transition_failed", node, f"{transition} of {node} failed{why}", t,
+                                t - pending[3])])
+            self._pending_state.pop(node, None)
+        self._advance(t)
+
+    def _check_pending_change(self, t: float) -> None:
+        pending = self._pending_change
+        if pending is not None and t - pending[3] > self.service_timeout_s:
+            self._pending_change = None
+            self._handle([Fault("transition_failed", pending[0], f"{pending[1]} of {pending[0]} not "
+                                f"answered within {self.service_timeout_s:g} s", t, t - pending[3])])
+
+    # ---- controller law (safe_mode_action output_feedback) ---------------------------
+    def _controller_law(self) -> str | None:
+        entry = self.node_status.get(self.controller)
+        if entry is None:
+            return None
+        return next((kv.value for kv in entry[1].values if kv.key == "law"), None)
+
+    def _desired_law(self) -> str | None:
+        if self.sm.state == "safe_mode" and self.action == "output_feedback":
+            return "output_feedback"
+        if self.sm.state == "running" and self._saved_law is not None:
+            return self._saved_law
+        return None
+
+    def _sync_law(self, t: float) -> None:
+        self._check_pending_change(t)
+        pending = self._pending_param
+        if pending is not None:
+            if t - pending[2] > self.service_timeout_s:
+                self._pending_param = None
+            return
+        want = self._desired_law()
+        if want is None or want == self._law_set or self.observed.get(self.controller) != "active":
+            return
+        if not self.set_params.service_is_ready():
+            return
+        value = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=want)
+        future = self.set_params.call_async(SetParameters.Request(parameters=[Parameter(name="law", value=value)]))
+        self._pending_param = (want, future, t)
+        future.add_done_callback(lambda fut: self._on_set_law(want, fut))
+
+    def _on_set_law(self, want: str, future) -> None:
+        self._pending_param = None
+        result = future.result()
+        ok = result is not None and all(r.successful for r in result.results)
+        if ok:
+            self._law_set = want
+            self.get_logger().info(f"controller law set to {want!r}")
+            if self.sm is not None and self.sm.state == "running" and want == self._saved_law:
+                self._saved_law = None
+        else:
+            reason = "; ".join(r.reason for r in result.results) if result is not None else "no answer"
+            self._handle([Fault("transition_failed", self.controller,
+                                f"setting law {want!r} failed: {reason}", _now())])
+
+    # ---- reporting -------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        if self.sm is None:
+            return {}
+        recent = self.faults[-RECENT:]
+        delays = [f.delay_s for f in self.faults if math.isfinite(f.delay_s)]
+        out: dict[str, Any] = {
+            "supervisor_state": self.sm.state, "state_reason": self.sm.reason,
+            "safe_mode_action": self.action,
+            "faults_active": len(self.watchdog.active), "faults_total": len(self.faults),
+            "detection_delay_s_max": max(delays) if delays else float("nan"),
+            "faults": json.dumps([{"kind": f.kind, "source": f.source, "detail": f.detail,
+                                   "t_s": f.t_s, "delay_s": f.delay_s} for f in recent]),
+            "transitions": json.dumps([{"t_s": t, "node": n, "transition": tr, "ok": ok}
+                                       for (t, n, tr, ok) in self.transitions[-50:]]),
+            "state_log": json.dumps([{"t_s": t, "from": a, "to": b, "reason": r}
+                                     for (t, a, b, r) in self.sm.log[-50:]]),
+        }
+        if self.arm_refusal:
+            out["arm_refusal"] = self.arm_refusal
+        for n in self.nodes:
+            out[f"lifecycle_{n}"] = self.observed[n]
+        return out
+
+    def health(self) -> tuple[int, str]:
+        if self.sm is None:
+            return 0, "not configured"
+        msg = f"{self.sm.state}: {self.sm.reason}"
+        if self.arm_refusal:
+            return 2, self.arm_refusal
+        if self.sm.state == "safe_mode":
+            return (2 if self.sm.latched else 1), msg
+        if self.sm.state == "disarmed" and self.sm.reason != "disarm requested":
+            return 2, msg
+        return 0, msg
+
+    def _node_statuses(self) -> list[DiagnosticStatus]:
+        out = []
+        own = self.get_fully_qualified_name()
+        t = _now()
+        for n in self.nodes:
+            entry = self.node_status.get(n)
+            status = DiagnosticStatus(name=f"{own}/{n}", hardware_id="structctl_ros")
+            extra = [KeyValue(key="lifecycle_state", value=self.observed[n])]
+            if entry is None:
+                status.level, status.message = DiagnosticStatus.STALE, "no diagnostics received"
+            else:
+                rx, src = entry
+                status.level, status.message = src.level, src.message
+                extra.append(KeyValue(key="heartbeat_age_s", value=_kv(t - rx)))
+                extra += list(src.values)
+            status.values = extra
+            out.append(status)
+        return out
+
+    def publish_diagnostics(self) -> None:
+        level, message = self.status()
+        own = DiagnosticStatus(level=bytes([level]), name=self.get_fully_qualified_name(),
+                               message=message, hardware_id="structctl_ros")
+        own.values = [KeyValue(key=str(k), value=_kv(v)) for k, v in self.full_stats().items()]
+        arr = DiagnosticArray(status=[own] + (self._node_statuses() if self.sm is not None else []))
+        arr.header.stamp = self.get_clock().now().to_msg()
+        try:
+            self._diag_pub.publish(arr)
+        except Exception:  # noqa: BLE001 - context may be shutting down
+            pass
+
+
+def main(argv=None) -> int:
+    """Entry point: ``python -m structctl_ros.nodes.supervisor``."""
+    return node_main(SupervisorNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
