@@ -1,0 +1,158 @@
+"""``structctl design CONFIG -o DESIGN [--json] [--plots DIR] [--allow-unstable]``.
+
+Designs the scenario's ``controller`` / ``estimator`` sections
+(:func:`structctl_ros.core.closed_loop.design_for`), writes the design artifact (JSON,
+with the configuration's sha256) and prints a summary: method, controlled modes, gain
+norms, the closed-loop poles of the FULL verification model with frequency and damping
+ratio, Riccati residuals, the least-stable pole, the stability verdict and the classical
+margins of the loop broken at the plant input. ``--plots DIR`` writes ``bode.png``,
+``nyquist.png``, ``root_locus.png`` and ``poles.png``.
+
+Exit codes: 0 stable design written; 2 bad input or an unstable design (the offending
+eigenvalues are listed); 3 unstable design written because of ``--allow-unstable``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["add_parser", "run", "design_summary", "EXIT_UNSTABLE"]
+
+EXIT_UNSTABLE = 3
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register the ``design`` subcommand."""
+    p = subparsers.add_parser("design", help="design controller + estimator, write the design artifact",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("config", help="scenario YAML file")
+    p.add_argument("-o", "--output", required=True, metavar="DESIGN", help="design artifact JSON to write")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--plots", metavar="DIR", help="write bode/nyquist/root_locus/poles PNGs into DIR")
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="write an unstable design anyway (verdict 'unstable', exit code 3)")
+    return p
+
+
+def _num(x: float):
+    return float(x) if math.isfinite(x) else None
+
+
+def _poles(poles: np.ndarray) -> list[dict]:
+    from ..core.control.results import pole_frequency_damping
+
+    poles = np.asarray(poles, dtype=complex)
+    order = np.lexsort((poles.imag, np.abs(poles)))
+    wn, zeta = pole_frequency_damping(poles)
+    return [{"real": float(poles[i].real), "imag": float(poles[i].imag),
+             "frequency_rad_s": float(wn[i]), "frequency_hz": float(wn[i] / (2 * math.pi)),
+             "damping_ratio": _num(float(zeta[i]))} for i in order]
+
+
+def design_summary(design, design_file, *, classical: dict | None = None) -> dict:
+    """JSON-ready summary of ``design`` (the keys documented in the module docstring)."""
+    poles = np.asarray(design.closed_loop_poles, dtype=complex)
+    least = poles[int(np.argmax(poles.real))] if poles.size else complex("nan")
+    return {
+        "method": design.method,
+        "laws": {k: design.law_signals[k] for k in design.gains},
+        "default_law": design.default_law,
+        "estimator": design.estimator_kind,
+        "controlled_modes": [int(i) + 1 for i in design.modes],
+        "gains": {k: np.asarray(g, dtype=float).tolist() for k, g in design.gains.items()},
+        "gain_norms": {k: float(np.linalg.norm(g, 2)) for k, g in design.gains.items()},
+        "closed_loop_poles": _poles(poles),
+        "residuals": {k: float(v) for k, v in design.residuals.items()},
+        "spillover": {k: float(v) for k, v in design.spillover.items()},
+        "verdict": design.stability,
+        "least_stable_real": float(least.real),
+        "least_stable_pole": {"real": float(least.real), "imag": float(abs(least.imag))},
+        "verification": (design.metadata or {}).get("verification", ""),
+        "classical": classical,
+        "config_sha256": design.config_sha256,
+        "design_file": str(design_file),
+    }
+
+
+def _classical(design, plant) -> tuple[dict | None, object | None]:
+    """Classical margins of the default law's loop (None when it cannot be formed)."""
+    from ..core.control import classical as cl
+    from ..core.errors import DesignError
+
+    try:
+        loop = cl.design_loop(design, plant)
+    except DesignError:
+        return None, None
+    return cl.analyse(loop), loop
+
+
+def format_summary(s: dict) -> str:
+    """Human-readable text of :func:`design_summary`."""
+    lines = [f"design: {s['method']} (laws: {', '.join(s['laws'])}; estimator: {s['estimator']})",
+             f"controlled modes (1-based): {s['controlled_modes']}",
+             "gain norms (2-norm): " + ", ".join(f"{k} {v:.4g}" for k, v in s["gain_norms"].items()),
+             "residuals: " + (", ".join(f"{k} {v:.2e}" for k, v in s["residuals"].items()) or "-"),
+             f"closed-loop poles on the full model ({s['verification']}):",
+             f"  {'Re [1/s]':>13} {'Im [rad/s]':>13} {'w [rad/s]':>11} {'f [Hz]':>10} {'zeta':>8}"]
+    for p in s["closed_loop_poles"]:
+        if p["imag"] < 0:
+            continue  # conjugate pairs are shown once
+        z = p["damping_ratio"]
+        lines.append(f"  {p['real']:>13.6g} {p['imag']:>13.6g} {p['frequency_rad_s']:>11.6g} "
+                     f"{p['frequency_hz']:>10.5g} {('nan' if z is None else f'{z:.4f}'):>8}")
+    lp = s["least_stable_pole"]
+    lines.append(f"least-stable pole: {lp['real']:.6g} +/- {lp['imag']:.6g}j")
+    c = s.get("classical")
+    if c:
+        lines.append("classical margins (loop broken at the plant input, other channels closed):")
+        for ch in c["channels"]:
+            gm = ch["gain_margin"]
+            lines.append(f"  {ch['channel']}: GM {gm:.4g} ({ch['gain_margin_db']:.3g} dB), "
+                         f"PM {ch['phase_margin_deg']:.4g} deg, vector margin {ch['stability_margin']:.3g}")
+        rd = c["return_difference"]
+        lines.append(f"  MIMO: min sigma(I + L) = {rd['min_sigma']:.4g} at {rd['omega_rad_s']:.4g} rad/s "
+                     f"-> gains [{rd['gain_margin'][0]:.3g}, {rd['gain_margin'][1]:.3g}], "
+                     f"phase +/- {rd['phase_margin_deg']:.3g} deg")
+    lines.append(f"verdict: {s['verdict'].upper()}; design written to {s['design_file']}")
+    return "\n".join(lines)
+
+
+def _json_safe(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..core.closed_loop import design_for
+    from ..core.config import load_scenario
+    from ..core.control.design import save_design
+    from ..core.errors import ConfigError
+    from ..core.scenario import design_arguments
+
+    scenario = load_scenario(args.config)
+    out = Path(args.output)
+    if not out.parent.exists():
+        raise ConfigError("--output", f"directory {str(out.parent)!r} does not exist", source="argument")
+    overrides = {"allow_unstable": True} if args.allow_unstable else {}
+    design = design_for(scenario, **overrides)
+    save_design(design, out)
+    plant, _ = design_arguments(scenario)
+    classical, loop = _classical(design, plant)
+    summary = design_summary(design, out, classical=classical)
+    if args.plots:
+        from .. import plots
+
+        if loop is not None:
+            plots.plot_design(loop, design, plant, args.plots)
+        summary["plots"] = str(args.plots)
+    print(json.dumps(_json_safe(summary), indent=1) if args.json else format_summary(summary))
+    return 0 if design.stability == "stable" else EXIT_UNSTABLE
