@@ -63,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.config)
     run_dir = Path(args.run_dir) if args.run_dir else Path(tempfile.mkdtemp(prefix="structctl_run_"))
     run_dir.mkdir(parents=True, exist_ok=True)
+    for stale in ["trace.npz", *(f"{n}.json" for n in (*NODES, "recorder"))]:
+        (run_dir / stale).unlink(missing_ok=True)  # a reused run dir must not fake "done"
     design, design_path = _design(scenario, args.design, run_dir)
     law = args.law or design.default_law
     if law not in design.gains:
@@ -151,7 +153,8 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
               "lockstep": bool(lockstep)}
     waiting = ",".join(n for n in nodes if n != "plant_sim")
     params = {
-        "plant_sim": {"ros__parameters": common | {"duration_s": float(duration_s), "wait_for": waiting}},
+        "plant_sim": {"ros__parameters": common | {"duration_s": float(duration_s), "wait_for": waiting,
+                                                    "publish_truth": bool(bag_dir)}},
         "controller": {"ros__parameters": common | {"law": law}},
         "estimator": {"ros__parameters": dict(common)},
     }

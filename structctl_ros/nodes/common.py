@@ -653,6 +653,17 @@ def _kv(value: Any) -> str:
 # --------------------------------------------------------------------------------------
 # process entry point
 # --------------------------------------------------------------------------------------
+def _make_executor():
+    """``STRUCTCTL_EXECUTOR=events`` selects rclpy's EventsExecutor (experimental, faster)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    if os.environ.get("STRUCTCTL_EXECUTOR", "single") == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
     """Run one node in this process.
 
@@ -680,7 +691,7 @@ def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
         return 2
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=[f"structctl_ros.nodes.{name}"] + ros, signal_handler_options=SignalHandlerOptions.ALL)
@@ -688,7 +699,7 @@ def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
     code = 0
     try:
         node = node_cls()
-        executor = SingleThreadedExecutor()
+        executor = _make_executor()
         executor.add_node(node)
         if opts.autostart:
             if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
@@ -701,8 +712,10 @@ def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # noqa: BLE001
-        traceback.print_exc()
-        code = 1
+        if rclpy.ok():
+            traceback.print_exc()
+            code = 1
+        # else: an rclpy call raced with the signal-triggered shutdown; that is a clean stop
     finally:
         if node is not None:
             node.active = False

@@ -75,8 +75,10 @@ class ControllerNode(StructNode):
         self.array_msg = Float64MultiArray()
         self.sub_x = self.make_subscription(JointState, str(self.p("estimate_topic")),
                                             lambda msg: self._on_signal(msg, "state"))
-        self.sub_y = self.make_subscription(JointState, str(self.p("sensors_topic")),
-                                            lambda msg: self._on_signal(msg, "output"))
+        # sensors only if some law reads them (saves one message per sample otherwise)
+        self.sub_y = (self.make_subscription(JointState, str(self.p("sensors_topic")),
+                                             lambda msg: self._on_signal(msg, "output"))
+                      if "output" in {law.signal for law in laws.values()} else None)
         self.timing = LoopTiming(0.0 if bool(self.p("lockstep")) else sc.dt_s)
         self._reset()
 
