@@ -752,28 +752,28 @@ def hamilton_equations(model: LagrangianModel, *, simplify: bool = True) -> Hami
         raise ModelError(f"Hamiltonian of {model.name!r}: momentum name {clash[0]!r} collides with a model name")
     p = tuple(_symbol(s) for s in names)
     L = model.lagrangian
-    momenta = tuple(_simp(sympy.diff(L, v), simplify) for v in qd)
-    try:
-        A, b = sympy.linear_eq_to_matrix([pk - mk for pk, mk in zip(p, momenta)], list(qd))
-    except (sympy.polys.polyerrors.PolynomialError, ValueError, NonlinearError) as exc:
+    tidy = (lambda e: sympy.factor_terms(sympy.cancel(e))) if simplify else (lambda e: e)
+    # L = 1/2 q'^T A(q) q' + b(q)^T q' + L0(q)  =>  H = 1/2 (p - b)^T A^-1 (p - b) - L0
+    A = sympy.hessian(L, qd)
+    if any(A.has(v) for v in qd) or sympy.hessian(L, qd).det() == 0:
         raise ModelError(f"Hamiltonian of {model.name!r}: the kinetic energy must be quadratic in the "
-                         f"rates to invert p = dL/dq_dot ({exc})") from None
-    sol = A.LUsolve(b)
-    vel = {v: _simp(s, simplify) for v, s in zip(qd, sol)}
-    H = _simp((sum(pk * v for pk, v in zip(p, qd)) - L).subs(vel), simplify)
-    nonc = tuple(_simp((Q - sympy.diff(model.dissipation, v)).subs(vel), simplify)
+                         f"rates with a regular mass matrix to invert p = dL/dq_dot (d2T/dq_dot2 = "
+                         f"{sympy.sstr(A)})")
+    at_rest = {v: 0 for v in qd}
+    b = sympy.Matrix([sympy.diff(L, v) for v in qd]).subs(at_rest)
+    L0 = L.subs(at_rest)
+    A_inv = A.adjugate() / tidy(A.det())
+    dp = sympy.Matrix(p) - b
+    vel = {v: tidy(e) for v, e in zip(qd, A_inv * dp)}
+    H_kin = tidy((dp.T * A_inv * dp)[0, 0] / 2)
+    H = H_kin - L0
+    momenta = tuple(tidy(sympy.diff(L, v)) for v in qd)
+    nonc = tuple(tidy((Q - sympy.diff(model.dissipation, v)).subs(vel))
                  for Q, v in zip(model.generalized_forces, qd))
-    qdot = tuple(_simp(sympy.diff(H, pk), simplify) for pk in p)
-    pdot = tuple(_simp(-sympy.diff(H, c) + Q, simplify) for c, Q in zip(q, nonc))
+    qdot = tuple(tidy(sympy.diff(H, pk)) for pk in p)
+    pdot = tuple(tidy(-sympy.diff(H_kin, c)) + sympy.diff(L0, c) + Q for c, Q in zip(q, nonc))
     return HamiltonianEquations(model=model, q=q, p=p, momenta=momenta, velocities=tuple(vel[v] for v in qd),
                                 hamiltonian=H, generalized_forces=nonc, qdot=qdot, pdot=pdot)
-
-
-try:  # sympy >= 1.13
-    from sympy.solvers.solveset import NonlinearError
-except ImportError:  # pragma: no cover
-    class NonlinearError(ValueError):
-        pass
 
 
 # --------------------------------------------------------------------------- linearization
