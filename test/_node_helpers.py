@@ -44,6 +44,8 @@ class Processes:
         for key, value in params.items():
             if isinstance(value, bool):
                 value = "true" if value else "false"
+            elif value == "":
+                value = "''"   # YAML empty string (a bare 'name:=' is a ROS argument error)
             args += ["-p", f"{key}:={value}"]
         return self.start(args, node)
 

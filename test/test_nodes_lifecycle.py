@@ -1,0 +1,237 @@
+"""Lifecycle, bad parameters, run-time law switch and hostile messages, cross-process.
+
+Nodes run as ``python -m structctl_ros.nodes.<node>`` processes; the test drives them
+through the lifecycle_msgs services and watches ``/diagnostics`` and the topics.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from _node_helpers import REPO, Processes, RosClient, node_env
+
+CONFIG = REPO / "config/two_mass.yaml"
+
+
+@pytest.fixture(scope="module")
+def designs(tmp_path_factory):
+    """A design with lqr + imsc + output_feedback, and one made for another config hash."""
+    from structctl_ros.core.config import load_scenario
+    from structctl_ros.core.control.design import design_from_model, save_design
+    from structctl_ros.core.scenario import design_arguments
+
+    scenario = load_scenario(CONFIG)
+    plant, kwargs = design_arguments(scenario)
+    kwargs.update(method="lqr", extra_laws=["imsc", "output_feedback"], output_gain=np.array([[0.0, 200.0]]))
+    d = tmp_path_factory.mktemp("designs")
+    good = save_design(design_from_model(plant, **kwargs), d / "good.json")
+    kwargs["config_sha256"] = "ab" * 32
+    other = save_design(design_from_model(plant, **kwargs), d / "other_config.json")
+    return {"good": str(good), "other": str(other), "scenario": scenario}
+
+
+@pytest.fixture
+def procs(tmp_path, ros_domain):
+    p = Processes(tmp_path)
+    yield p
+    p.kill_all()
+
+
+@pytest.fixture
+def client(ros_domain):
+    c = RosClient()
+    yield c
+    c.close()
+
+
+def _params(designs, **extra):
+    return {"config_file": str(CONFIG), "design_file": designs["good"], **extra}
+
+
+def test_help_exits_zero_and_lists_parameters():
+    for node in ("plant_sim", "estimator", "controller"):
+        res = subprocess.run([sys.executable, "-m", f"structctl_ros.nodes.{node}", "--help"],
+                             capture_output=True, text=True, env=node_env(), timeout=60)
+        assert res.returncode == 0, res.stderr
+        assert "config_file" in res.stdout and "--autostart" in res.stdout and "--ros-args" in res.stdout
+    assert "command_timeout_periods" in subprocess.run(
+        [sys.executable, "-m", "structctl_ros.nodes.plant_sim", "--help"], capture_output=True, text=True,
+        env=node_env(), timeout=60).stdout
+
+
+@pytest.mark.parametrize("node", ["plant_sim", "estimator", "controller"])
+def test_lifecycle_transitions(procs, client, designs, node):
+    procs.node(node, _params(designs))
+    assert client.get_state(node) == "unconfigured"
+    assert client.change_state(node, "configure")
+    assert client.get_state(node) == "inactive"
+    assert client.change_state(node, "activate")
+    assert client.get_state(node) == "active"
+    assert client.change_state(node, "deactivate")
+    assert client.get_state(node) == "inactive"
+    assert client.change_state(node, "cleanup")
+    assert client.get_state(node) == "unconfigured"
+    # configure again after cleanup (entities were released), then shut down
+    assert client.change_state(node, "configure")
+    assert client.change_state(node, "shutdown")
+    assert client.get_state(node) == "finalized"
+
+
+@pytest.mark.parametrize("node,bad,reason", [
+    ("plant_sim", {"config_file": "/nonexistent/scenario.yaml"}, "does not exist"),
+    ("estimator", {"config_file": ""}, "config_file"),
+    ("controller", {"law": "bogus_law"}, "unknown law 'bogus_law'"),
+    ("estimator", {"design_file": "OTHER"}, "sha256"),
+    ("controller", {"design_file": "OTHER"}, "sha256"),
+    ("plant_sim", {"rate_hz": 500.0}, "rate_hz"),
+    ("controller", {"rate_hz": -1.0}, "rate_hz"),
+])
+def test_bad_parameters_fail_configure_with_reason(procs, client, designs, node, bad, reason):
+    params = _params(designs, **bad)
+    if params["design_file"] == "OTHER":
+        params["design_file"] = designs["other"]
+    procs.node(node, params)
+    assert client.change_state(node, "configure") is False
+    assert client.get_state(node) == "unconfigured"
+
+    def reported() -> bool:
+        status = client.diagnostics.get(node)
+        return status is not None and reason in status.message
+
+    assert client.spin_until(reported), f"no diagnostics reason {reason!r}: {client.diagnostics.get(node)}"
+    assert client.diagnostics[node].level == bytes([2])
+    assert "configure failed" in client.diagnostics[node].message
+
+
+def _wait_matched(client, pub):
+    assert client.spin_until(lambda: pub.get_subscription_count() > 0), "subscriber never matched"
+
+
+def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs):
+    from sensor_msgs.msg import JointState
+
+    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control.runtime import Saturation, build_law
+    from structctl_ros.nodes.common import sensor_qos, stamp_to_ns
+
+    estimates: dict[int, np.ndarray] = {}
+    commands: list[tuple[int, np.ndarray]] = []
+    client.node.create_subscription(JointState, "estimate", lambda m: estimates.__setitem__(
+        stamp_to_ns(m.header.stamp), np.array(m.position)), sensor_qos())
+    client.node.create_subscription(JointState, "command", lambda m: commands.append(
+        (stamp_to_ns(m.header.stamp), np.array(m.effort))), sensor_qos())
+    procs.node("estimator", _params(designs, lockstep=True), autostart=True)
+    procs.node("controller", _params(designs, lockstep=True, law="lqr"), autostart=True)
+    procs.node("plant_sim", _params(designs, lockstep=True, wait_for="estimator,controller"), autostart=True)
+    assert client.spin_until(lambda: len(commands) >= 200)
+    ok, why = client.set_parameter("controller", "law", "no_such_law")
+    assert not ok and "unknown law" in why
+    n_before = len(commands)
+    ok, why = client.set_parameter("controller", "law", "imsc")
+    assert ok, why
+    assert client.spin_until(lambda: len(commands) >= n_before + 200)
+
+    design = load_design(designs["good"])
+    sat = Saturation(designs["scenario"].saturation_n)
+
+    def law_output(name, xhat):
+        return sat.apply(np.array(build_law(design, name).update(0.0, xhat)))
+
+    labels = []
+    for stamp, u in commands:
+        xhat = estimates.get(stamp)
+        if xhat is None:
+            continue
+        lqr, imsc = law_output("lqr", xhat), law_output("imsc", xhat)
+        if np.array_equal(lqr, imsc):
+            continue
+        assert np.array_equal(u, lqr) or np.array_equal(u, imsc), f"command at {stamp} is neither law"
+        labels.append((stamp, "lqr" if np.array_equal(u, lqr) else "imsc"))
+    names = [name for _, name in labels]
+    assert "lqr" in names and "imsc" in names
+    first_imsc = names.index("imsc")
+    assert all(n == "lqr" for n in names[:first_imsc]) and all(n == "imsc" for n in names[first_imsc:])
+    # no command that was already received before the request was answered by the new law
+    stamps_before = {s for s, _ in commands[:n_before]}
+    assert all(name == "lqr" for s, name in labels if s in stamps_before)
+
+
+def test_hostile_messages_are_dropped_and_counted(procs, client, designs):
+    from sensor_msgs.msg import JointState
+
+    from structctl_ros.nodes.common import sensor_qos, set_stamp, stamp_to_ns
+
+    scenario = designs["scenario"]
+    commands: list[tuple[int, np.ndarray]] = []
+    client.node.create_subscription(JointState, "command", lambda m: commands.append(
+        (stamp_to_ns(m.header.stamp), np.array(m.effort))), sensor_qos())
+    pub = client.node.create_publisher(JointState, "estimate", sensor_qos())
+    procs.node("controller", _params(designs, law="lqr"), autostart=True)
+    _wait_matched(client, pub)
+    names = list(build_state_names(designs))
+
+    def send(position, stamp_ns, msg_names=None):
+        msg = JointState(name=list(names if msg_names is None else msg_names), position=list(position))
+        set_stamp(msg.header.stamp, stamp_ns)
+        pub.publish(msg)
+
+    n = len(names)
+    send([np.nan] + [0.0] * (n - 1), 1_000_000)
+    send([0.0] * (n + 1), 2_000_000, names + ["extra"])
+    send([0.0] * (n - 1), 2_000_000, names[:-1])
+    send([0.0] * n, 3_000_000, ["bogus"] + names[1:])
+    send([1e-3] * n, 5_000_000)                       # valid: answered
+    send([1e-3] * n, 4_000_000)                       # older than the last accepted: stale
+    assert client.spin_until(lambda: len(commands) >= 1)
+
+    def counted() -> bool:
+        v = client.diag_values("controller")
+        return (v.get("dropped_non_finite") == "1" and v.get("dropped_wrong_length") == "2"
+                and v.get("dropped_unknown_name") == "1" and v.get("dropped_stale_stamp") == "1")
+
+    assert client.spin_until(counted), client.diag_values("controller")
+    assert client.diag_values("controller")["commands"] == "1"
+    assert [s for s, _ in commands] == [5_000_000]
+    assert np.all(np.isfinite(commands[0][1])) and np.max(np.abs(commands[0][1])) > 0
+    assert scenario is not None
+
+
+def test_plant_drops_future_and_malformed_commands(procs, client, designs):
+    from sensor_msgs.msg import JointState
+
+    from structctl_ros.nodes.common import sensor_qos, set_stamp
+
+    sensors: list[int] = []
+    client.node.create_subscription(JointState, "sensors", lambda m: sensors.append(1), sensor_qos())
+    pub = client.node.create_publisher(JointState, "command", sensor_qos())
+    procs.node("plant_sim", _params(designs, lockstep=True, lockstep_timeout_s=600.0), autostart=True)
+    _wait_matched(client, pub)
+    assert client.spin_until(lambda: len(sensors) >= 1)   # y_0 published, plant waits for u_0
+
+    def send(effort, stamp_ns):
+        msg = JointState(name=["u1"], effort=list(effort))
+        set_stamp(msg.header.stamp, stamp_ns)
+        pub.publish(msg)
+
+    send([1.0], 5_000_000)           # answers a sample not yet published: future
+    send([float("inf")], 0)          # non-finite
+    send([1.0, 2.0], 0)              # wrong length
+
+    def counted() -> bool:
+        v = client.diag_values("plant_sim")
+        return (v.get("dropped_future_stamp") == "1" and v.get("dropped_non_finite") == "1"
+                and v.get("dropped_wrong_length") == "1")
+
+    assert client.spin_until(counted), client.diag_values("plant_sim")
+    assert client.diag_values("plant_sim")["samples"] == "0"
+    send([1.0], 0)                   # the valid answer to y_0: the plant steps
+    assert client.spin_until(lambda: len(sensors) >= 2)
+
+
+def build_state_names(designs):
+    from structctl_ros.core.control.design import load_design
+
+    return load_design(designs["good"]).state_names
