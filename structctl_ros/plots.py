@@ -182,7 +182,8 @@ def plot_design(loop, design, plant, directory, *, classical=None) -> dict:
     chans = range(loop.n_channels)
     return {
         "bode": plot_bode([cl.bode(loop, channel=i) for i in chans], out / "bode.png"),
-        "nyquist": plot_nyquist([cl.nyquist(loop, channel=i) for i in chans], out / "nyquist.png"),
+        "nyquist": plot_nyquist([cl.nyquist(loop, channel=i, omega=cl.frequency_grid(loop.channel(i), n_points=1500))
+                                 for i in chans], out / "nyquist.png"),
         "root_locus": plot_root_locus(cl.root_locus(loop, channel=0), out / "root_locus.png",
                                       dt_s=loop.dt_s),
         "poles": plot_poles(np.linalg.eigvals(np.asarray(plant.A)), design.closed_loop_poles,

@@ -153,6 +153,9 @@ def run(args: argparse.Namespace) -> int:
 
         if loop is not None:
             plots.plot_design(loop, design, plant, args.plots)
+        else:  # no loop to break (cannot happen for a valid design); still show the poles
+            plots.plot_poles(np.linalg.eigvals(plant.A), design.closed_loop_poles,
+                             Path(args.plots) / "poles.png")
         summary["plots"] = str(args.plots)
     print(json.dumps(_json_safe(summary), indent=1) if args.json else format_summary(summary))
     return 0 if design.stability == "stable" else EXIT_UNSTABLE
