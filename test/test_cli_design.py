@@ -132,3 +132,12 @@ def test_unstable_design_refused_unless_allowed(tmp_path):
     design = load_design(tmp_path / "d.json")
     assert design.stability == "unstable"
     assert max(p.real for p in design.closed_loop_poles) == pytest.approx(summary["least_stable_real"])
+
+
+def test_plot_response_writes_a_png(tmp_path):
+    from structctl_ros import plots
+
+    t = np.linspace(0.0, 1.0, 50)
+    path = plots.plot_response(t, np.sin(6 * t), 0.3 * np.sin(6 * t), np.c_[np.cos(t), -np.cos(t)],
+                               tmp_path / "sub" / "response.png", force_names=("act1", "act2"))
+    assert path.read_bytes().startswith(PNG_MAGIC)
