@@ -679,6 +679,7 @@ def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
         own, ros = argv[:cut], argv[cut:]
     else:
         own, ros = argv, []
+    own = [a for a in own if a]  # launch may pass an empty argument (autostart off)
     parser = argparse.ArgumentParser(prog=f"structctl_ros.nodes.{name}", add_help=False)
     parser.add_argument("-h", "--help", action="store_true")
     parser.add_argument("--autostart", action="store_true")
