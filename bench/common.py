@@ -1,0 +1,259 @@
+"""Shared benchmark helpers: timing, environment capture, result records and files.
+
+Every benchmark module ``bench/p<k>_<name>.py`` exposes ``run(smoke: bool) -> list[dict]``
+returning :func:`figure` records; :func:`write_results` stores them in
+``bench/results/<name>.json`` and :func:`write_summary` regenerates
+``bench/results/SUMMARY.md`` from every result file present.
+
+Timing on shared machines is noisy, so a figure is always a ratio to a baseline measured
+in the same run, reported next to both absolute values.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Iterable
+
+__all__ = ["RESULTS_DIR", "Timing", "time_call", "time_once", "environment", "figure",
+           "write_results", "load_results", "write_summary", "ratio", "python_executable"]
+
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+
+
+# --------------------------------------------------------------------------- timing
+
+class Timing(dict):
+    """Statistics of repeated calls, in seconds: ``min``, ``median``, ``mean``, ``max``,
+    ``repeats``, ``number`` (calls per repeat; the statistics are per call)."""
+
+    @property
+    def best(self) -> float:
+        """The minimum per-call time (s): the least noisy estimate on a shared machine."""
+        return self["min"]
+
+
+def time_call(fn: Callable[[], object], *, repeats: int = 5, number: int = 1,
+              warmup: int = 1) -> Timing:
+    """Time ``fn()`` with :func:`time.perf_counter_ns`.
+
+    Parameters
+    ----------
+    fn : callable with no arguments
+    repeats : int
+        Number of timed repeats (>= 1).
+    number : int
+        Calls per repeat; the per-call time is the repeat time / ``number``.
+    warmup : int
+        Untimed calls before the first repeat.
+
+    Returns
+    -------
+    Timing
+        Per-call ``min`` / ``median`` / ``mean`` / ``max`` seconds over the repeats.
+    """
+    for _ in range(warmup):
+        fn()
+    per_call = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter_ns()
+        for _ in range(number):
+            fn()
+        per_call.append((time.perf_counter_ns() - t0) * 1e-9 / number)
+    per_call.sort()
+    k = len(per_call)
+    median = per_call[k // 2] if k % 2 else 0.5 * (per_call[k // 2 - 1] + per_call[k // 2])
+    return Timing(min=per_call[0], median=median, mean=sum(per_call) / k, max=per_call[-1],
+                  repeats=k, number=number)
+
+
+def time_once(fn: Callable[[], object]) -> tuple[float, object]:
+    """``(seconds, fn())`` for a single call (long-running work that cannot be repeated)."""
+    t0 = time.perf_counter_ns()
+    out = fn()
+    return (time.perf_counter_ns() - t0) * 1e-9, out
+
+
+def ratio(baseline: float | None, ours: float | None) -> float | None:
+    """``baseline / ours`` (speed-up) when both are positive finite numbers, else None."""
+    if baseline is None or ours is None:
+        return None
+    if not (math.isfinite(baseline) and math.isfinite(ours)) or ours <= 0:
+        return None
+    return baseline / ours
+
+
+# --------------------------------------------------------------------------- environment
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version()}
+    for mod in ("numpy", "scipy", "control", "slycot", "filterpy"):
+        try:
+            out[mod] = str(__import__(mod).__version__)
+        except Exception:  # noqa: BLE001 - absent or broken module: report, never fail
+            out[mod] = None
+    return out
+
+
+def _blas() -> dict:
+    """BLAS libraries and thread counts via threadpoolctl; environment variables otherwise."""
+    env = {k: os.environ[k] for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+           if k in os.environ}
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return {"threadpoolctl": None, "env": env}
+    return {"threadpoolctl": [{k: i.get(k) for k in ("internal_api", "num_threads", "version")}
+                              for i in threadpool_info()], "env": env}
+
+
+def environment() -> dict:
+    """Machine and library description stored with every result file."""
+    return {"cpu": _cpu_model(), "cpu_count": os.cpu_count(), "platform": platform.platform(),
+            "versions": _versions(), "blas": _blas(),
+            "utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+
+
+# --------------------------------------------------------------------------- records
+
+def figure(name: str, case: str, value: float | None, unit: str, baseline_value: float | None, *,
+           baseline: str, target: float | None = None, higher_is_better: bool = True,
+           **details) -> dict:
+    """One result record.
+
+    Parameters
+    ----------
+    name : str
+        Figure name, e.g. ``"design_time"``.
+    case : str
+        Case label, e.g. ``"beam n_el=100"``.
+    value, baseline_value : float or None
+        Our figure and the baseline's, in ``unit`` (None when not measured, e.g. the
+        baseline failed or timed out; say why in ``details``).
+    unit : str
+    baseline : str
+        What the baseline is.
+    target : float, optional
+        Target on ``ratio`` (``ratio >= target`` when ``higher_is_better``).
+    **details
+        Extra JSON-serializable fields (status, verdicts, accuracy, ...).
+
+    Returns
+    -------
+    dict
+        ``{name, case, value, unit, baseline, baseline_value, ratio, target, met, ...}``
+        with ``ratio = baseline_value / value`` (a speed-up for times) and ``met`` None
+        when there is no target or no ratio.
+    """
+    r = ratio(baseline_value, value)
+    met = None if target is None or r is None else bool(r >= target if higher_is_better else r <= target)
+    rec = {"name": name, "case": case, "value": value, "unit": unit, "baseline": baseline,
+           "baseline_value": baseline_value, "ratio": r, "target": target, "met": met}
+    rec.update(details)
+    return rec
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalar
+        obj = obj.item()
+    if isinstance(obj, complex):
+        return [_jsonable(obj.real), _jsonable(obj.imag)]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    return obj
+
+
+def write_results(name: str, records: list[dict], *, smoke: bool, extra: dict | None = None,
+                  results_dir: Path = RESULTS_DIR) -> Path:
+    """Write ``results_dir/<name>.json`` with the records and the environment."""
+    results_dir.mkdir(parents=True, exist_ok=True)
+    doc = {"benchmark": name, "smoke": bool(smoke), "environment": environment(),
+           "records": records, **(extra or {})}
+    path = results_dir / f"{name}.json"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_jsonable(doc), indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+def load_results(results_dir: Path = RESULTS_DIR) -> list[dict]:
+    """Every ``*.json`` result document in ``results_dir``, sorted by file name."""
+    docs = []
+    for path in sorted(results_dir.glob("*.json")):
+        try:
+            docs.append(json.loads(path.read_text(encoding="utf-8")))
+        except (OSError, json.JSONDecodeError) as exc:
+            docs.append({"benchmark": path.stem, "records": [], "error": f"unreadable: {exc}"})
+    return docs
+
+
+def _fmt(value, unit: str = "") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, float)):
+        text = f"{value:.3g}" if abs(value) < 1e4 else f"{value:.3e}"
+        return f"{text} {unit}".strip()
+    return str(value)
+
+
+def _row(doc: dict, rec: dict) -> str:
+    status = rec.get("baseline_status")
+    base = _fmt(rec.get("baseline_value"), rec.get("unit", ""))
+    if status and status != "ok":
+        base = f"{base} ({status})" if rec.get("baseline_value") is not None else status
+    cells = [doc.get("benchmark", "?") + (" (smoke)" if doc.get("smoke") else ""),
+             f"{rec.get('name', '?')}: {rec.get('case', '')}",
+             _fmt(rec.get("value"), rec.get("unit", "")), base,
+             _fmt(rec.get("ratio")) + ("x" if rec.get("ratio") is not None else ""),
+             _fmt(rec.get("target")), _fmt(rec.get("met"))]
+    return "| " + " | ".join(c.replace("|", "/") for c in cells) + " |"
+
+
+def write_summary(results_dir: Path = RESULTS_DIR, *, docs: Iterable[dict] | None = None) -> Path:
+    """Regenerate ``results_dir/SUMMARY.md``: one table row per record of every result file."""
+    docs = load_results(results_dir) if docs is None else list(docs)
+    lines = ["# Benchmark summary", "",
+             "Generated by `python -m bench.run_all` from `bench/results/*.json`; ratio = "
+             "baseline / ours (a speed-up for times). Figures are reported, not asserted.", ""]
+    envs = {json.dumps(d.get("environment", {}).get("versions", {}), sort_keys=True) for d in docs}
+    for d in docs:
+        env = d.get("environment", {})
+        lines.append(f"- `{d.get('benchmark')}`: {env.get('utc', '?')}, {env.get('cpu', '?')} "
+                     f"x{env.get('cpu_count', '?')}, versions {env.get('versions', {})}"
+                     + (f" **{d['error']}**" if d.get("error") else ""))
+    if len(envs) > 1:
+        lines.append("- note: result files come from different library versions")
+    lines += ["", "| benchmark | case | ours | baseline | ratio | target | met |",
+              "|---|---|---|---|---|---|---|"]
+    for d in docs:
+        lines += [_row(d, rec) for rec in d.get("records", [])]
+    results_dir.mkdir(parents=True, exist_ok=True)
+    path = results_dir / "SUMMARY.md"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def python_executable() -> str:
+    """The interpreter running the benchmarks (for subprocess baselines)."""
+    return sys.executable
