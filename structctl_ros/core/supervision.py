@@ -479,7 +479,8 @@ class SupervisorStateMachine:
 
         configuring -> armed when every node is inactive (or already active); armed ->
         running when every node is active and ``data_fresh``; unlatched safe mode ->
-        armed when ``faults_cleared`` (the recovery re-activates every node).
+        armed when ``faults_cleared`` and every node is at its safe-mode target (the
+        recovery re-activates every node).
         """
         labels = [observed.get(n, "absent") for n in self.nodes]
         if self.state == "configuring" and all(s in ("inactive", "active") for s in labels):
@@ -489,7 +490,8 @@ class SupervisorStateMachine:
             self._go(t_s, "running", "all nodes active, fresh data")
             return True
         if self.state == "safe_mode" and not self.latched and faults_cleared:
-            if all(observed.get(n) in ("inactive", "active") for n in self.nodes):
+            targets = self.targets()
+            if all(observed.get(n) == targets[n] for n in self.nodes):
                 kinds = sorted({f.kind for f in self.safe_faults})
                 self.safe_faults = []
                 self._go(t_s, "armed", f"recovering from {', '.join(kinds) or 'safe mode'}")

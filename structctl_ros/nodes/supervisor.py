@@ -89,7 +89,10 @@ class SupervisorNode(StructNode):
         ParamSpec("force_limit_n", 0.0, "limit on |command| (0 = off)"),
         ParamSpec("heartbeat_timeout_s", 3.0, "a managed node without diagnostics for longer is silent"),
         ParamSpec("poll_period_s", 0.1, "period of get_state polling and watchdog checks"),
-        ParamSpec("service_timeout_s", 2.0, "a lifecycle/parameter call unanswered for longer fails"),
+        ParamSpec("service_timeout_s", 2.0, "a get_state / set_parameters call unanswered for longer "
+                  "fails (node unresponsive)"),
+        ParamSpec("transition_timeout_s", 30.0, "a change_state call unanswered for longer -> node "
+                  "unresponsive (configure loads the scenario and design: allow for it)"),
         ParamSpec("bringup_timeout_s", 60.0, "configuring/armed longer than this -> disarmed"),
         ParamSpec("truth_topic", "truth", "JointState: plant state (only read with displacement_source truth)"),
     )
@@ -151,6 +154,7 @@ class SupervisorNode(StructNode):
                                         heartbeat_timeout_s=self._positive("heartbeat_timeout_s"))
         self.poll_s = self._positive("poll_period_s")
         self.service_timeout_s = self._positive("service_timeout_s")
+        self.transition_timeout_s = self._positive("transition_timeout_s")
         self.bringup_timeout_s = self._positive("bringup_timeout_s")
         self.nodes, self.controller, self.action = nodes, controller, action
         self.ns = self.get_namespace().rstrip("/")
@@ -381,6 +385,12 @@ class SupervisorNode(StructNode):
         if label != "active" and node == self.controller:
             self._law_set = None  # a restarted controller comes back with its own law
         self.observed[node] = label
+        pending = self._pending_change
+        if pending is not None and pending[0] == node and (
+                label in ("absent", "unresponsive") or (label == "unconfigured" and pending[1] != "configure")):
+            # the process the call went to is gone (or was replaced): stop waiting for it
+            self.get_logger().warning(f"{pending[1]} of {node} abandoned: node is {label}")
+            self._pending_change = None
         self._handle(self.watchdog.update_node_state(t, node, label))
 
     def _reconcile(self) -> None:
@@ -401,13 +411,15 @@ class SupervisorNode(StructNode):
 
     def _on_change_state(self, node: str, transition: str, future) -> None:
         pending = self._pending_change
-        if pending is None or pending[2] is not future or self.sm is None:
+        if self.sm is None:
             return
-        self._pending_change = None
         t = _now()
         result = future.result()
         ok = bool(result is not None and result.success)
         self.transitions.append((t, node, transition, ok))
+        if pending is None or pending[2] is not future:
+            return  # answered after the timeout: logged; the get_state poll tells the truth
+        self._pending_change = None
         if ok:
             self.get_logger().info(f"{node}: {transition} ok")
             self._observe(t, node, TRANSITION_RESULT[transition])
@@ -421,10 +433,14 @@ class SupervisorNode(StructNode):
 
     def _check_pending_change(self, t: float) -> None:
         pending = self._pending_change
-        if pending is not None and t - pending[3] > self.service_timeout_s:
+        if pending is not None and t - pending[3] > self.transition_timeout_s:
+            # an unanswered call means a dead or hung node (recoverable when it comes back);
+            # during bring-up the bring-up timeout turns it into a failure
             self._pending_change = None
-            self._handle([Fault("transition_failed", pending[0], f"{pending[1]} of {pending[0]} not "
-                                f"answered within {self.service_timeout_s:g} s", t, t - pending[3])])
+            self.get_logger().error(f"{pending[1]} of {pending[0]} not answered within "
+                                    f"{self.transition_timeout_s:g} s")
+            self._pending_state.pop(pending[0], None)
+            self._observe(t, pending[0], "unresponsive")
 
     # ---- controller law (safe_mode_action output_feedback) ---------------------------
     def _controller_law(self) -> str | None:

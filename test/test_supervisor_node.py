@@ -1,0 +1,288 @@
+"""The supervisor node against the real estimator / controller / plant_sim processes.
+
+Every node runs in its own process (``python -m structctl_ros.nodes.<node> --ros-args
+--params-file FILE``) on the test's own ROS_DOMAIN_ID. Waits are condition waits with a
+generous upper bound (never a pass/fail timing threshold).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from lifecycle_msgs.srv import GetState  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config" / "two_mass.yaml"
+WAIT_S = 90.0  # upper bound only
+MANAGED = ("estimator", "controller", "plant_sim")
+TIMING_KEYS = ("period_s_mean", "period_s_std", "period_s_max", "deadline_misses",
+               "latency_s_p50", "latency_s_p99", "latency_s_max")
+
+
+# ------------------------------------------------------------------------------ helpers
+def make_design(path: Path, *, unstable: bool = False) -> Path:
+    from structctl_ros.commands.run import design_for_scenario
+    from structctl_ros.core.config import load_scenario
+    from structctl_ros.core.control.design import save_design
+
+    design = design_for_scenario(load_scenario(CONFIG))
+    if unstable:
+        poles = np.append(design.closed_loop_poles, [0.5 + 2j, 0.5 - 2j])
+        design = dataclasses.replace(design, stability="unstable", closed_loop_poles=poles)
+    return save_design(design, path)
+
+
+def write_params(path: Path, design: Path, run_dir: Path, **supervisor) -> Path:
+    common = {"config_file": str(CONFIG), "design_file": str(design), "run_dir": str(run_dir)}
+    params = {
+        # quarter real time: lighter on a 2-core machine; 20 s of wall time for the test
+        "plant_sim": {"ros__parameters": common | {"realtime_factor": 0.25}},
+        "controller": {"ros__parameters": dict(common)},
+        "estimator": {"ros__parameters": dict(common)},
+        "supervisor": {"ros__parameters": common | {"stale_after_periods": 500.0} | supervisor},
+    }
+    path.write_text(yaml.safe_dump(params, sort_keys=False))
+    return path
+
+
+class Suite:
+    """Node processes in their own process groups (all killed at the end)."""
+
+    def __init__(self, tmp: Path, params: Path) -> None:
+        self.tmp, self.params = tmp, params
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs = []
+
+    def start(self, node: str, *, autostart: bool = False, tag: str = "") -> subprocess.Popen:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+        env["PYTHONUNBUFFERED"] = "1"
+        cmd = [sys.executable, "-m", f"structctl_ros.nodes.{node}"] + (["--autostart"] if autostart else [])
+        cmd += ["--ros-args", "--params-file", str(self.params)]
+        log = open(self.tmp / f"{node}{tag}.log", "wb")  # noqa: SIM115
+        self._logs.append(log)
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        self.procs[node + tag] = proc
+        return proc
+
+    def kill(self, name: str, sig=signal.SIGKILL) -> None:
+        proc = self.procs[name]
+        os.killpg(proc.pid, sig)
+        proc.wait(timeout=30)
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-3000:]}"
+                         for p in sorted(self.tmp.glob("*.log")))
+
+    def close(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                try:
+                    os.killpg(proc.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                pass
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        for log in self._logs:
+            log.close()
+
+
+class Probe:
+    """Test-side ROS node: get_state clients, supervisor services, diagnostics, commands."""
+
+    def __init__(self) -> None:
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        self.node = rclpy.create_node("supervisor_probe")
+        self.get_state = {n: self.node.create_client(GetState, f"/{n}/get_state") for n in MANAGED}
+        self.services = {s: self.node.create_client(Trigger, f"/supervisor/{s}")
+                         for s in ("arm", "disarm", "safe_mode")}
+        self.aggregate: DiagnosticArray | None = None
+        self.commands: list[tuple[float, int, list[float]]] = []
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag,
+                                      QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+        self.node.create_subscription(JointState, "/command", self._on_command,
+                                      QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        if msg.status and msg.status[0].name == "/supervisor":
+            self.aggregate = msg
+
+    def _on_command(self, msg: JointState) -> None:
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        self.commands.append((time.monotonic(), stamp, list(msg.effort)))
+
+    def spin_until(self, cond, what: str, timeout: float = WAIT_S):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+            value = cond()
+            if value:
+                return value
+        raise AssertionError(f"timed out waiting for {what}")
+
+    def call(self, client, request):
+        self.spin_until(client.service_is_ready, f"service {client.srv_name}")
+        future = client.call_async(request)
+        self.spin_until(future.done, f"reply of {client.srv_name}")
+        return future.result()
+
+    def state(self, node: str) -> str | None:
+        client = self.get_state[node]
+        if not client.service_is_ready():
+            return None
+        return self.call(client, GetState.Request()).current_state.label
+
+    def supervisor(self) -> dict[str, str]:
+        if self.aggregate is None:
+            return {}
+        return {kv.key: kv.value for kv in self.aggregate.status[0].values}
+
+    def wait_state(self, state: str) -> dict[str, str]:
+        return self.spin_until(lambda: self.supervisor().get("supervisor_state") == state
+                               and self.supervisor(), f"supervisor state {state!r} (now "
+                               f"{self.supervisor().get('supervisor_state')})")
+
+    def close(self) -> None:
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def ros(ros_domain):
+    rclpy.init()
+    probe = Probe()
+    yield probe
+    probe.close()
+    rclpy.try_shutdown()
+
+
+def _suite(tmp_path: Path, **supervisor) -> Suite:
+    design = make_design(tmp_path / "design.json", unstable=supervisor.pop("unstable", False))
+    params = write_params(tmp_path / "params.yaml", design, tmp_path / "run", **supervisor)
+    return Suite(tmp_path, params)
+
+
+# ------------------------------------------------------------------------------ tests
+def test_bring_up_in_order_diagnostics_and_safe_mode(ros, tmp_path):
+    suite = _suite(tmp_path)
+    try:
+        for node in MANAGED:
+            suite.start(node)
+        suite.start("supervisor", autostart=True)
+        try:
+            ros.spin_until(lambda: all(ros.state(n) == "active" for n in MANAGED), "all nodes active")
+            sup = ros.wait_state("running")
+        except AssertionError:
+            raise AssertionError(suite.logs())
+        transitions = [(t["node"], t["transition"], t["ok"]) for t in json.loads(sup["transitions"])]
+        assert transitions == ([(n, "configure", True) for n in MANAGED]
+                               + [(n, "activate", True) for n in MANAGED])
+        times = [t["t_s"] for t in json.loads(sup["transitions"])]
+        assert times == sorted(times)
+
+        # aggregated /diagnostics: every managed node, with its timing key/values
+        ros.spin_until(lambda: all(
+            any(kv.key == "period_s_mean" and kv.value != "nan" for kv in s.values)
+            for s in ros.aggregate.status[1:]), "timing statistics of every node")
+        statuses = {s.name: {kv.key for kv in s.values} for s in ros.aggregate.status}
+        assert set(statuses) == {"/supervisor"} | {f"/supervisor/{n}" for n in MANAGED}
+        for n in MANAGED:
+            missing = [k for k in TIMING_KEYS if k not in statuses[f"/supervisor/{n}"]]
+            assert not missing, f"{n}: missing {missing}"
+            assert "lifecycle_state" in statuses[f"/supervisor/{n}"]
+        assert {"supervisor_state", "faults", "detection_delay_s_max"} <= statuses["/supervisor"]
+
+        # safe mode (zero): controller inactive, commands zero
+        reply = ros.call(ros.services["safe_mode"], Trigger.Request())
+        assert reply.success, reply.message
+        ros.spin_until(lambda: ros.state("controller") == "inactive", "controller inactive")
+        mark = time.monotonic()
+        ros.commands.clear()
+        ros.spin_until(lambda: len([c for c in ros.commands if c[0] > mark]) >= 50, "zero commands")
+        efforts = np.array([c[2] for c in ros.commands if c[0] > mark])
+        assert np.all(efforts == 0.0)
+        stamps = [c[1] for c in ros.commands if c[0] > mark]
+        assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+        assert ros.wait_state("safe_mode")
+        assert ros.state("plant_sim") == "active" and ros.state("estimator") == "active"
+
+        # re-arm: controller active again, running
+        reply = ros.call(ros.services["arm"], Trigger.Request())
+        assert reply.success, reply.message
+        ros.spin_until(lambda: ros.state("controller") == "active", "controller active again")
+        ros.wait_state("running")
+    finally:
+        suite.close()
+
+
+def test_arm_refused_for_unstable_design(ros, tmp_path):
+    suite = _suite(tmp_path, unstable=True, auto_arm=False)
+    try:
+        suite.start("estimator")
+        suite.start("supervisor", autostart=True)
+        reply = ros.call(ros.services["arm"], Trigger.Request())
+        assert not reply.success
+        assert "unstable" in reply.message
+        assert "0.5+2j" in reply.message and "0.5-2j" in reply.message
+        ros.spin_until(lambda: ros.state("estimator") is not None, "estimator up")
+        assert ros.state("estimator") == "unconfigured"  # never touched
+        sup = ros.spin_until(lambda: ros.supervisor().get("arm_refusal") and ros.supervisor(),
+                             "arm refusal in diagnostics")
+        assert sup["supervisor_state"] == "idle"
+        assert ros.aggregate.status[0].level == bytes([2])
+    finally:
+        suite.close()
+
+
+def test_killed_controller_is_reconfigured_and_rearmed(ros, tmp_path):
+    suite = _suite(tmp_path)
+    try:
+        for node in MANAGED:
+            suite.start(node)
+        suite.start("supervisor", autostart=True)
+        try:
+            ros.wait_state("running")
+        except AssertionError:
+            raise AssertionError(suite.logs())
+        suite.kill("controller")
+        sup = ros.wait_state("safe_mode")
+        faults = json.loads(sup["faults"])
+        # whichever detects it first: commands stop (stale) or the lifecycle service is gone
+        first = faults[-1]
+        assert (first["kind"], first["source"]) in {("stale", "command"), ("node_state", "controller"),
+                                                    ("node_silent", "controller")}, faults
+        assert first["delay_s"] > 0
+        suite.start("controller", tag="_restarted")
+        try:
+            sup = ros.wait_state("running")
+        except AssertionError:
+            raise AssertionError(suite.logs())
+        assert ros.state("controller") == "active"
+        transitions = [(t["node"], t["transition"]) for t in json.loads(sup["transitions"])]
+        assert transitions[-2:] == [("controller", "configure"), ("controller", "activate")], sup["state_log"] + sup["transitions"]
+        log = json.loads(sup["state_log"])
+        assert [e["to"] for e in log][-3:] == ["safe_mode", "armed", "running"]
+    finally:
+        suite.close()
