@@ -151,6 +151,19 @@ def test_cli_writes_csv_png_and_json(case, bag, tmp_path, capsys):
     assert "RMS recorded" in text and "max |diff|" in text and "not re-simulated" in text
 
 
+def test_rerun_uses_no_ros_runtime(case, bag, tmp_path):
+    design_path = save_design(case[1], tmp_path / "design.json")
+    code = ("import sys; from structctl_ros.bag.rerun import rerun, write_csv, write_plot; "
+            "from structctl_ros.core.control.design import load_design; "
+            f"r = rerun({str(bag)!r}, load_design({str(design_path)!r})); "
+            f"write_plot(r, {str(tmp_path / 'p.png')!r}); "
+            "assert r.max_abs_diff <= 1e-9; "
+            "assert not any(m == 'rclpy' or m.startswith('rclpy.') for m in sys.modules), 'rclpy'")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
 def test_missing_sensors_topic_is_exit_2_one_line(case, tmp_path, capsys):
     scenario, design, ref = case
     path = write_bag(tmp_path / "nosensors", scenario, design, ref, skip_topics=("sensors",))
