@@ -232,6 +232,9 @@ def test_restarted_controller_is_rearmed():
     assert sm.state == "safe_mode" and not sm.latched
     targets = sm.targets()
     assert targets["controller"] == "inactive"
+    # a stale observation of the dead controller ("active") must not end safe mode
+    sm.on_nodes(t, {n: "active" for n in NODES}, data_fresh=True, faults_cleared=True)
+    assert sm.state == "safe_mode"
     observed = {"estimator": "active", "controller": "absent", "plant_sim": "active"}
     assert next_step(NODES, observed, targets) is None  # nothing to do until it reappears
     # the new process appears unconfigured
