@@ -1,7 +1,7 @@
 """P4: estimator cost per sample versus filterpy, with equal estimates.
 
-Model: the P3 cantilever (Rayleigh damped) with ``n_el = r`` elements reduced to its
-lowest ``r`` modes (``r = 10, 100, 1000``: n = 20, 200, 2000 states), actuators at the tip
+Model: the P3 cantilever (2 % modal damping in every retained mode) with ``n_el = r``
+elements reduced to its lowest ``r`` modes (``r = 10, 100, 1000``: n = 20, 200, 2000 states), actuators at the tip
 and mid-span, three sensors (tip and mid displacement, tip velocity), ``dt = 1 ms``.
 
 Filter: the steady-state discrete Kalman filter of :func:`discrete_kalman` (white modal
@@ -25,30 +25,37 @@ from __future__ import annotations
 import numpy as np
 
 from .common import figure, time_call
-from .p3_design_scale import plant
+from .p3_design_scale import BEAM
 
 NAME = "p4_estimator_step"
 DT_S = 1e-3
 QW, RV = 1.0, 1e-8
+ZETA = 0.02
 DARE_MAX_STATES = 200
-CASES = ({"r": 10, "steps": 200}, {"r": 100, "steps": 200}, {"r": 1000, "steps": 10})
-SMOKE_CASES = ({"r": 10, "steps": 200}, {"r": 100, "steps": 50})
+CASES = ({"r": 10, "steps": 200}, {"r": 100, "steps": 200}, {"r": 1000, "steps": 5})
+SMOKE_CASES = ({"r": 10, "steps": 200}, {"r": 30, "steps": 100})
 TARGET_N200 = 10.0
 EQUAL_RTOL = 1e-9
 
 
 def modal_model(r: int):
-    """Modal state space of the ``r``-element beam truncated to ``r`` modes (2r states)."""
-    from structctl_ros.core import io
+    """Modal state space of the ``r``-element beam truncated to ``r`` modes (2r states),
+    uniform ``ZETA`` modal damping (Rayleigh damping would make the high modes so stiff,
+    ``zeta w dt ~ 1e4``, that the Van Loan exponential in :func:`discrete_kalman` overflows)."""
+    from structctl_ros.core import damping, io
+    from structctl_ros.core.fem import beam_model
     from structctl_ros.core.modal import modal_analysis
     from structctl_ros.core.statespace import modal_state_space
 
-    model, acts, _, _ = plant(r, 2)
+    model = beam_model(n_elements=r, **BEAM)
+    basis = modal_analysis(model, n_modes=r)
+    model = damping.modal_damping(model, ZETA, basis=basis)
+    basis = modal_analysis(model, n_modes=r)
     L = model.length_m
+    acts = [io.actuator_at_point(model, "tip", L), io.actuator_at_point(model, "mid", 0.5 * L)]
     sens = [io.sensor_at_point(model, "tip", L, "displacement"),
             io.sensor_at_point(model, "mid", 0.5 * L, "displacement"),
             io.sensor_at_point(model, "tip_v", L, "velocity")]
-    basis = modal_analysis(model, n_modes=r)
     return modal_state_space(model, basis, acts, sens)
 
 

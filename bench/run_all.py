@@ -54,7 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.run_all", description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="tiny, seconds-long cases (CI)")
     ap.add_argument("--only", help="comma-separated benchmark ids, e.g. P3,P4")
-    ap.add_argument("--results-dir", type=Path, default=RESULTS_DIR, help=argparse.SUPPRESS)
+    ap.add_argument("--results-dir", type=Path, default=RESULTS_DIR,
+                    help="where result files and SUMMARY.md go (default bench/results)")
     args = ap.parse_args(argv)
     selected = _selected(discover(), args.only)
     crashed = []
