@@ -31,6 +31,8 @@ from structctl_ros.core.errors import ConfigError, SimulationError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 NODES = ("estimator", "controller", "plant_sim")
+RECORDED_TOPICS = ("/sensors", "/applied", "/command", "/estimate", "/truth", "/clock", "/diagnostics",
+                   "/plant_done")
 
 
 # --------------------------------------------------------------------------------------
@@ -88,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
         for node in order:
             procs[node] = start_node(node, params_file, run_dir, env)
         outcome = wait_for_done(procs, run_dir, timeout)
+        if args.bag and outcome["done"]:
+            outcome["bag_samples"] = drain_recorder(env, n_steps, timeout_s=30.0)
     finally:
         exit_codes = stop_processes(procs)
     summary = summarize(scenario, design, law, run_dir, nodes, n_steps, outcome, exit_codes,
@@ -152,11 +156,14 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
     common = {"config_file": str(config), "design_file": str(design), "run_dir": str(run_dir),
               "lockstep": bool(lockstep)}
     waiting = ",".join(n for n in nodes if n != "plant_sim")
+    applied_readers = int("estimator" in nodes) + int(bool(bag_dir))
+    readers = 1 + int(bool(bag_dir))   # the next node (+ the recorder) must hear every output
     params = {
         "plant_sim": {"ros__parameters": common | {"duration_s": float(duration_s), "wait_for": waiting,
-                                                    "publish_truth": bool(bag_dir)}},
-        "controller": {"ros__parameters": common | {"law": law}},
-        "estimator": {"ros__parameters": dict(common)},
+                                                    "publish_truth": bool(bag_dir),
+                                                    "min_output_subscribers": applied_readers}},
+        "controller": {"ros__parameters": common | {"law": law, "min_output_subscribers": readers}},
+        "estimator": {"ros__parameters": common | {"min_output_subscribers": readers}},
     }
     if bag_dir:
         params["recorder"] = {"ros__parameters": {"bag_dir": str(Path(bag_dir).resolve())}}
@@ -181,7 +188,13 @@ def node_environment() -> dict[str, str]:
 def start_node(node: str, params_file: Path, run_dir: Path, env: dict[str, str]) -> subprocess.Popen:
     """``python -m structctl_ros.nodes.<node> [--autostart] --ros-args --params-file FILE``."""
     cmd = [sys.executable, "-m", f"structctl_ros.nodes.{node}"]
-    if node != "recorder":
+    if node == "recorder":
+        # the recorder's CLI options override its params file, so pass them on the command line
+        import yaml
+
+        rec = yaml.safe_load(params_file.read_text())["recorder"]["ros__parameters"]
+        cmd += ["--bag-dir", rec["bag_dir"], "--topics", *RECORDED_TOPICS]
+    else:
         cmd.append("--autostart")
     cmd += ["--ros-args", "--params-file", str(params_file)]
     log = open(run_dir / f"{node}.log", "wb")  # noqa: SIM115 - closed with the process
@@ -205,6 +218,37 @@ def wait_for_done(procs: dict[str, subprocess.Popen], run_dir: Path, timeout_s: 
                                                  f"(see {run_dir / (name + '.log')})"}
         time.sleep(0.05)
     return {"done": False, "reason": f"timeout after {timeout_s:g} s without plant done"}
+
+
+def drain_recorder(env: dict[str, str], n_steps: int, *, timeout_s: float) -> int | None:
+    """Wait until the recorder reports all ``n_steps`` sensor samples (its ``~/stats``).
+
+    Returns the last reported ``/sensors`` count (None if the recorder never reported).
+    """
+    import rclpy
+    from rclpy.context import Context
+    from std_msgs.msg import String
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", env["ROS_AUTOMATIC_DISCOVERY_RANGE"])
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+    seen: list[int] = []
+    try:
+        node = rclpy.create_node("structctl_run_drain", context=ctx)
+        node.create_subscription(String, "/recorder/stats", lambda m: seen.append(
+            int(json.loads(m.data).get("topics", {}).get("/sensors", 0))), 10)
+        from rclpy.executors import SingleThreadedExecutor
+
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and not (seen and seen[-1] >= n_steps):
+            executor.spin_once(timeout_sec=0.1)
+        executor.shutdown()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    return seen[-1] if seen else None
 
 
 def stop_processes(procs: dict[str, subprocess.Popen], *, grace_s: float = 10.0) -> dict[str, int | None]:

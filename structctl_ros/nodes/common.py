@@ -323,6 +323,8 @@ COMMON_PARAMETERS = (
     ParamSpec("qos_depth", 100, "KEEP_LAST depth of the data topics (>= 10)"),
     ParamSpec("qos_reliability", "reliable", "data topics: reliable | best_effort"),
     ParamSpec("diagnostics_period_s", 1.0, "period of the /diagnostics status"),
+    ParamSpec("min_output_subscribers", 1, "readiness: readers the node's output topic needs before "
+                                           "it reports ready (e.g. 2 with a recorder)"),
     ParamSpec("sensors_topic", "sensors", "JointState: sensor readings (position)"),
     ParamSpec("applied_topic", "applied", "JointState: force applied over the interval ending at stamp"),
     ParamSpec("command_topic", "command", "JointState: actuator command (effort)"),

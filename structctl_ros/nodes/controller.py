@@ -93,7 +93,8 @@ class ControllerNode(StructNode):
 
         def ready() -> bool:
             sub = self.sub_x if self.law.signal == "state" else self.sub_y
-            return self.pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0
+            readers = self.pub.get_subscription_count()
+            return readers >= int(self.p("min_output_subscribers")) and sub.get_publisher_count() > 0
 
         self.announce_ready_when(ready)
 

@@ -77,12 +77,13 @@ class EstimatorNode(StructNode):
         self.u_decoder.reset()
         self.pending_y: dict[int, np.ndarray] = {}
         self.pending_u: dict[int, np.ndarray] = {}
-        self.last_u = np.zeros(self.u_decoder.names.__len__())
+        self.last_u = np.zeros(len(self.u_decoder.names))
         self.counts = {"updates": 0, "update_failures": 0, "evicted_unpaired": 0}
 
     def activate_node(self) -> None:
         self._reset()
-        self.announce_ready_when(lambda: self.pub.get_subscription_count() > 0
+        need = int(self.p("min_output_subscribers"))
+        self.announce_ready_when(lambda: self.pub.get_subscription_count() >= need
                                  and self.sub_y.get_publisher_count() > 0
                                  and self.sub_u.get_publisher_count() > 0)
 

@@ -51,6 +51,8 @@ class PlantSim(StructNode):
         ParamSpec("realtime_factor", 1.0, "real time: wall rate = rate_hz * realtime_factor"),
         ParamSpec("wait_for", "", "comma-separated node names to await on ready_topic before sample 0"),
         ParamSpec("publish_truth", True, "publish the plant state on truth_topic"),
+        ParamSpec("min_output_subscribers", 0, "with wait_for: also wait for this many readers of "
+                                               "applied_topic (estimator, recorder)"),
     )
 
     # ---- configuration -------------------------------------------------------------
@@ -146,7 +148,8 @@ class PlantSim(StructNode):
     def _links_ready(self) -> bool:
         if not self.wait_for:
             return True
-        return self.wait_for <= self.ready_nodes and self.pub_sensors.get_subscription_count() > 0
+        return (self.wait_for <= self.ready_nodes and self.pub_sensors.get_subscription_count() > 0
+                and self.pub_applied.get_subscription_count() >= int(self.p("min_output_subscribers")))
 
     def _try_start(self) -> None:
         if self.started or not self.active or not self._links_ready():
