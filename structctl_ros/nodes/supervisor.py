@@ -23,6 +23,9 @@ Safe mode (``safe_mode_action``):
     ``<controller>/set_parameters``; the previous law (from the controller's diagnostics)
     is restored when the suite is running again.
 
+When the plant publishes ``plant_done`` the supervisor disarms (reason ``plant done``,
+diagnostics level OK): the end of the run is not a stale-topic fault.
+
 Data topics are subscribed BEST_EFFORT, depth 10: a watchdog must never exert
 back-pressure on the control loop, and a sample it misses does not matter.
 
@@ -46,14 +49,16 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from structctl_ros.core.errors import ConfigError
 from structctl_ros.core.supervision import (Fault, SignalCheck, SupervisorStateMachine, Watchdog,
                                             WatchdogConfig, next_step)
 
-from .common import (JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, load_design_param,
-                     load_scenario_param, main as node_main, sensor_qos, stamp_to_ns, _kv)
+from .common import (JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, latched_qos,
+                     load_design_param, load_scenario_param, main as node_main, sensor_qos, stamp_to_ns,
+                     _kv)
 
 TRANSITION_IDS = {"configure": Transition.TRANSITION_CONFIGURE,
                   "activate": Transition.TRANSITION_ACTIVATE,
@@ -62,6 +67,7 @@ TRANSITION_RESULT = {"configure": "inactive", "activate": "active", "deactivate"
 TOPIC_FIELDS = {"sensors": "position", "estimate": "position", "truth": "position",
                 "command": "effort", "applied": "effort"}
 RECENT = 20
+PLANT_DONE = "plant done"
 
 
 def _now() -> float:
@@ -190,6 +196,7 @@ class SupervisorNode(StructNode):
         self.zero_encoder = JointStateEncoder([a.name for a in sc.actuators], field="effort")
         self.zero_u = np.zeros(len(sc.actuators))
         self.pub_command = self.make_publisher(JointState, str(self.p("command_topic")))
+        self.make_subscription(Bool, str(self.p("done_topic")), self._on_done, latched_qos())
 
     def _watch_topics(self, nodes: list[str]) -> list[str]:
         raw = str(self.p("watch_topics")).strip()
@@ -297,6 +304,13 @@ class SupervisorNode(StructNode):
                 return
         values = np.array(getattr(msg, TOPIC_FIELDS[key]), dtype=np.float64)
         self._handle(self.watchdog.update_topic(_now(), key, values))
+
+    def _on_done(self, msg: Bool) -> None:
+        """The plant finished its run: disarm (its topics stop; that is not a fault)."""
+        if self.sm is None or not msg.data or self.sm.state in ("idle", "disarmed"):
+            return
+        self.sm.request_disarm(_now(), PLANT_DONE)
+        self._after_request()
 
     # ---- the poll tick: ONE pass over the core objects -------------------------------
     def _tick(self) -> None:
@@ -519,7 +533,7 @@ class SupervisorNode(StructNode):
             return 2, self.arm_refusal
         if self.sm.state == "safe_mode":
             return (2 if self.sm.latched else 1), msg
-        if self.sm.state == "disarmed" and self.sm.reason != "disarm requested":
+        if self.sm.state == "disarmed" and self.sm.reason not in ("disarm requested", PLANT_DONE):
             return 2, msg
         return 0, msg
 
