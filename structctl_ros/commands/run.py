@@ -3,13 +3,19 @@
 Steps: load the scenario; load ``--design`` or design in-process from the config's
 ``controller`` / ``estimator`` sections; write a per-run params YAML
 (``node: ros__parameters:`` form, also usable with ``ros2 run ... --ros-args
---params-file``); start ``estimator``, ``controller`` (and ``recorder`` with ``--bag``)
-then ``plant_sim`` as separate processes (own process groups, ``--autostart`` -- no
-lifecycle supervisor yet) on a fresh ``ROS_DOMAIN_ID`` (unless set) with localhost
-discovery; wait for the plant's ``trace.npz``; stop everything (SIGINT, SIGTERM, SIGKILL
-after timeouts); read each node's ``<run_dir>/<node>.json``; compare with the
+--params-file``); start (``recorder`` with ``--bag``,) ``estimator``, ``controller``,
+``plant_sim`` as separate processes (own process groups) and then the ``supervisor``
+(``--autostart``), which configures and activates them in that order, watches them and
+disarms when the plant is done (``--no-supervisor``: the nodes ``--autostart``
+themselves, nobody watches). ``ROS_DOMAIN_ID``: ``--domain-id``, else the environment's,
+else a fresh one; discovery stays on localhost unless ``ROS_AUTOMATIC_DISCOVERY_RANGE``
+is set (see docs/networking.md). Wait for the plant's ``trace.npz`` (and, supervised,
+for the disarm); stop everything (supervisor first, recorder last; SIGINT, SIGTERM,
+SIGKILL after timeouts); read each node's ``<run_dir>/<node>.json``; compare with the
 uncontrolled structure under the same disturbance (``simulate_closed_loop(scenario,
-None)``) and print a summary (``--json``: as JSON). Exit code 0 only for a healthy run.
+None)``) and print a summary (``--json``: as JSON). Exit code 0 only for a healthy run:
+every sample, no safe-mode counters, and (supervised) no fault and a final state
+``disarmed`` for ``plant done``.
 """
 from __future__ import annotations
 
@@ -31,6 +37,9 @@ from structctl_ros.core.errors import ConfigError, SimulationError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 NODES = ("estimator", "controller", "plant_sim")
+SUPERVISOR = "supervisor"
+RECORDER = "recorder"
+STALE_WALL_S = 1.0   # default freshness limit of the supervisor: max(100 periods, 1 s)
 RECORDED_TOPICS = ("/sensors", "/applied", "/command", "/estimate", "/truth", "/clock", "/diagnostics",
                    "/plant_done")
 
@@ -53,9 +62,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=0.0, help="wall-time limit in s (default: estimated)")
     p.add_argument("--no-estimator", action="store_true",
                    help="do not start the estimator (direct output feedback laws only)")
-    p.add_argument("--no-supervisor", action="store_true", default=True,
-                   help="nodes configure+activate themselves (--autostart); the default until a "
-                        "supervisor node exists")
+    p.add_argument("--no-supervisor", action="store_true",
+                   help="no supervisor: the nodes configure+activate themselves (--autostart) and "
+                        "nobody watches them")
+    p.add_argument("--domain-id", type=int, default=None, metavar="N",
+                   help="ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else a fresh one)")
+    p.add_argument("--stale-after-periods", type=float, default=None, metavar="N",
+                   help=f"supervisor: a topic silent for N sample periods is a fault (default: "
+                        f"max(100, {STALE_WALL_S:g} s of periods))")
+    p.add_argument("--displacement-limit", type=float, default=0.0, metavar="M",
+                   help="supervisor: |displacement sensor| above M metres -> safe mode (0 = off)")
+    p.add_argument("--force-limit", type=float, default=0.0, metavar="N",
+                   help="supervisor: |command| above N newtons -> safe mode (0 = off)")
     return p
 
 
@@ -65,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.config)
     run_dir = Path(args.run_dir) if args.run_dir else Path(tempfile.mkdtemp(prefix="structctl_run_"))
     run_dir.mkdir(parents=True, exist_ok=True)
-    for stale in ["trace.npz", *(f"{n}.json" for n in (*NODES, "recorder"))]:
+    for stale in ["trace.npz", *(f"{n}.json" for n in (*NODES, RECORDER, SUPERVISOR))]:
         (run_dir / stale).unlink(missing_ok=True)  # a reused run dir must not fake "done"
     design, design_path = _design(scenario, args.design, run_dir)
     law = args.law or design.default_law
@@ -78,24 +96,31 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--law", f"law {law!r} needs the state estimate but the estimator is off",
                           source="argument")
     nodes = [n for n in NODES if use_estimator or n != "estimator"]
+    supervised = not args.no_supervisor
+    supervisor = supervisor_params(scenario.dt_s, stale_after_periods=args.stale_after_periods,
+                                   displacement_limit_m=args.displacement_limit,
+                                   force_limit_n=args.force_limit) if supervised else None
     params_file = write_params(run_dir / "params.yaml", config=Path(args.config).resolve(),
                                design=design_path.resolve(), run_dir=run_dir.resolve(), law=law,
                                lockstep=args.lockstep, duration_s=n_steps * scenario.dt_s,
-                               nodes=nodes, bag_dir=args.bag)
-    env = node_environment()
+                               nodes=nodes, bag_dir=args.bag, supervisor=supervisor)
+    env = node_environment(args.domain_id)
     timeout = args.timeout or _default_timeout(n_steps, scenario.dt_s, args.lockstep)
     procs = {}
     try:
-        order = (["recorder"] if args.bag else []) + nodes
+        order = ([RECORDER] if args.bag else []) + nodes + ([SUPERVISOR] if supervised else [])
         for node in order:
-            procs[node] = start_node(node, params_file, run_dir, env)
+            autostart = node == SUPERVISOR or (not supervised and node != RECORDER)
+            procs[node] = start_node(node, params_file, run_dir, env, autostart=autostart)
         outcome = wait_for_done(procs, run_dir, timeout)
+        if supervised and outcome["done"]:
+            wait_for_disarm(procs, run_dir, nodes, timeout_s=30.0)
         if args.bag and outcome["done"]:
             outcome["bag_samples"] = drain_recorder(env, n_steps, timeout_s=30.0)
     finally:
         exit_codes = stop_processes(procs)
     summary = summarize(scenario, design, law, run_dir, nodes, n_steps, outcome, exit_codes,
-                        lockstep=args.lockstep, domain_id=env["ROS_DOMAIN_ID"])
+                        lockstep=args.lockstep, domain_id=env["ROS_DOMAIN_ID"], supervised=supervised)
     if args.plot and summary.get("trace"):
         write_plot(args.plot, scenario, run_dir, n_steps)
         summary["plot"] = str(args.plot)
@@ -148,9 +173,35 @@ def _default_timeout(n_steps: int, dt_s: float, lockstep: bool) -> float:
 # --------------------------------------------------------------------------------------
 # processes
 # --------------------------------------------------------------------------------------
+def supervisor_params(dt_s: float, *, stale_after_periods: float | None = None,
+                      displacement_limit_m: float = 0.0, force_limit_n: float = 0.0) -> dict[str, Any]:
+    """The supervisor's run-specific parameters (``managed_nodes`` is added by write_params).
+
+    Default freshness limit: ``max(100, STALE_WALL_S / dt_s)`` periods -- a loaded 2-core
+    machine easily stalls a Python node for tens of milliseconds, which must not count as a
+    fault in a normal run (the fault drills pass their own, tighter value).
+    """
+    for name, value in (("--displacement-limit", displacement_limit_m), ("--force-limit", force_limit_n)):
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(name, f"expected >= 0 (0 = off), got {value}", source="argument")
+    if stale_after_periods is None:
+        stale_after_periods = max(100.0, STALE_WALL_S / dt_s)
+    elif not (math.isfinite(stale_after_periods) and stale_after_periods > 0):
+        raise ConfigError("--stale-after-periods", f"expected a positive number, got {stale_after_periods}",
+                          source="argument")
+    return {"auto_arm": True, "safe_mode_action": "zero", "stale_after_periods": float(stale_after_periods),
+            "displacement_limit_m": float(displacement_limit_m), "force_limit_n": float(force_limit_n)}
+
+
 def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: str, lockstep: bool,
-                 duration_s: float, nodes: list[str], bag_dir: str | None = None) -> Path:
-    """Per-run params YAML in the ``node_name: ros__parameters:`` form."""
+                 duration_s: float, nodes: list[str], bag_dir: str | None = None,
+                 supervisor: dict[str, Any] | None = None, extra: dict[str, dict] | None = None) -> Path:
+    """Per-run params YAML in the ``node_name: ros__parameters:`` form.
+
+    ``supervisor``: the supervisor's parameters (:func:`supervisor_params`; None = no
+    supervisor) -- it manages ``nodes`` in that order (and the recorder with ``bag_dir``).
+    ``extra``: node -> parameters merged over the generated ones (fault drills).
+    """
     import yaml
 
     common = {"config_file": str(config), "design_file": str(design), "run_dir": str(run_dir),
@@ -166,15 +217,28 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
         "estimator": {"ros__parameters": common | {"min_output_subscribers": readers}},
     }
     if bag_dir:
-        params["recorder"] = {"ros__parameters": {"bag_dir": str(Path(bag_dir).resolve())}}
+        params[RECORDER] = {"ros__parameters": {"bag_dir": str(Path(bag_dir).resolve()),
+                                                "topics": list(RECORDED_TOPICS)}}
+    if supervisor is not None:
+        params[SUPERVISOR] = {"ros__parameters": common | {"managed_nodes": list(nodes)} | supervisor
+                              | ({"recorder_node": RECORDER} if bag_dir else {})}
+    for node, values in (extra or {}).items():
+        params.setdefault(node, {"ros__parameters": dict(common)})["ros__parameters"].update(values)
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     return path
 
 
-def node_environment() -> dict[str, str]:
-    """Environment for the node processes: domain id, localhost discovery, import paths."""
+def node_environment(domain_id: int | None = None) -> dict[str, str]:
+    """Environment for the node processes: domain id (``domain_id``, else
+    ``$ROS_DOMAIN_ID``, else a fresh one), localhost discovery unless the user set
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE``, import paths."""
     env = dict(os.environ)
-    if not env.get("ROS_DOMAIN_ID"):
+    if domain_id is not None:
+        # FastDDS port arithmetic: 7400 + 250 * id + ... must stay below 65536 (0..232)
+        if not 0 <= int(domain_id) <= 232:
+            raise ConfigError("--domain-id", f"expected 0..232, got {domain_id}", source="argument")
+        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    elif not env.get("ROS_DOMAIN_ID"):
         env["ROS_DOMAIN_ID"] = str(1 + (os.getpid() * 13 + int(time.time())) % 101)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
@@ -185,19 +249,18 @@ def node_environment() -> dict[str, str]:
     return env
 
 
-def start_node(node: str, params_file: Path, run_dir: Path, env: dict[str, str]) -> subprocess.Popen:
-    """``python -m structctl_ros.nodes.<node> [--autostart] --ros-args --params-file FILE``."""
-    cmd = [sys.executable, "-m", f"structctl_ros.nodes.{node}"]
-    if node == "recorder":
-        # the recorder's CLI options override its params file, so pass them on the command line
-        import yaml
+def start_node(node: str, params_file: Path, run_dir: Path, env: dict[str, str], *,
+               autostart: bool = True, log_name: str | None = None) -> subprocess.Popen:
+    """``python -m structctl_ros.nodes.<node> [--autostart] --ros-args --params-file FILE``.
 
-        rec = yaml.safe_load(params_file.read_text())["recorder"]["ros__parameters"]
-        cmd += ["--bag-dir", rec["bag_dir"], "--topics", *RECORDED_TOPICS]
-    else:
+    The recorder always starts recording by itself (it has no ``--autostart`` switch); a
+    supervisor finds it active and only deactivates it last.
+    """
+    cmd = [sys.executable, "-m", f"structctl_ros.nodes.{node}"]
+    if autostart and node != RECORDER:
         cmd.append("--autostart")
     cmd += ["--ros-args", "--params-file", str(params_file)]
-    log = open(run_dir / f"{node}.log", "wb")  # noqa: SIM115 - closed with the process
+    log = open(run_dir / f"{log_name or node}.log", "wb")  # noqa: SIM115 - closed with the process
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     proc._structctl_log = log  # type: ignore[attr-defined]
     return proc
@@ -218,6 +281,20 @@ def wait_for_done(procs: dict[str, subprocess.Popen], run_dir: Path, timeout_s: 
                                                  f"(see {run_dir / (name + '.log')})"}
         time.sleep(0.05)
     return {"done": False, "reason": f"timeout after {timeout_s:g} s without plant done"}
+
+
+def wait_for_disarm(procs: dict[str, subprocess.Popen], run_dir: Path, nodes: list[str], *,
+                    timeout_s: float) -> bool:
+    """After ``plant done``: wait until the supervisor deactivated every node (each writes
+    its ``<node>.json`` on deactivate), so it is not stopped before it disarmed."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all((run_dir / f"{n}.json").exists() for n in nodes):
+            return True
+        if procs[SUPERVISOR].poll() is not None:
+            return False
+        time.sleep(0.05)
+    return False
 
 
 def drain_recorder(env: dict[str, str], n_steps: int, *, timeout_s: float) -> int | None:
@@ -252,22 +329,14 @@ def drain_recorder(env: dict[str, str], n_steps: int, *, timeout_s: float) -> in
 
 
 def stop_processes(procs: dict[str, subprocess.Popen], *, grace_s: float = 10.0) -> dict[str, int | None]:
-    """SIGINT each process group, then SIGTERM, then SIGKILL; returns the exit codes."""
-    for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        alive = [p for p in procs.values() if p.poll() is None]
-        if not alive:
-            break
-        for proc in alive:
-            try:
-                os.killpg(proc.pid, sig)
-            except ProcessLookupError:
-                pass
-        end = time.monotonic() + wait_s
-        for proc in alive:
-            try:
-                proc.wait(timeout=max(0.0, end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
+    """Stop in stages -- the supervisor first (it must not react to the others going away),
+    then the nodes, the recorder last (it stores what the others sent until the end). Per
+    stage: SIGINT each process group, then SIGTERM, then SIGKILL. Returns the exit codes."""
+    first = [n for n in procs if n == SUPERVISOR]
+    last = [n for n in procs if n == RECORDER]
+    middle = [n for n in procs if n not in first and n not in last]
+    for stage in (first, middle, last):
+        _signal_stage([procs[n] for n in stage], grace_s)
     codes = {}
     for name, proc in procs.items():
         try:
@@ -282,6 +351,24 @@ def stop_processes(procs: dict[str, subprocess.Popen], *, grace_s: float = 10.0)
 # --------------------------------------------------------------------------------------
 # summary
 # --------------------------------------------------------------------------------------
+def _signal_stage(stage: list[subprocess.Popen], grace_s: float) -> None:
+    for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        alive = [p for p in stage if p.poll() is None]
+        if not alive:
+            break
+        for proc in alive:
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                pass
+        end = time.monotonic() + wait_s
+        for proc in alive:
+            try:
+                proc.wait(timeout=max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+
 def load_trace(run_dir: Path) -> dict[str, np.ndarray]:
     path = Path(run_dir) / "trace.npz"
     if not path.exists():
@@ -309,7 +396,7 @@ def _finite(value) -> float | None:
 
 
 def summarize(scenario, design, law: str, run_dir: Path, nodes: list[str], n_steps: int, outcome: dict,
-              exit_codes: dict, *, lockstep: bool, domain_id: str) -> dict:
+              exit_codes: dict, *, lockstep: bool, domain_id: str, supervised: bool = False) -> dict:
     """The run summary (plain JSON-able dict); ``healthy`` decides the exit code."""
     from structctl_ros.core.closed_loop import physical_displacement, simulate_closed_loop
 
@@ -379,9 +466,45 @@ def summarize(scenario, design, law: str, run_dir: Path, nodes: list[str], n_ste
             problems.append(f"{key}: {safety[key]} (safe mode)")
     if outcome["done"] and plant.get("samples") != n_steps:
         problems.append(f"plant ran {plant.get('samples')} of {n_steps} samples")
+    if supervised:
+        summary["supervisor"] = supervisor_summary(_node_stats(run_dir, SUPERVISOR), problems)
     summary["problems"] = problems
     summary["healthy"] = not problems
     return summary
+
+
+def _json_list(value) -> list:
+    if isinstance(value, list):
+        return value
+    try:
+        out = json.loads(value) if isinstance(value, str) else []
+    except json.JSONDecodeError:
+        return []
+    return out if isinstance(out, list) else []
+
+
+def supervisor_summary(data: dict | None, problems: list[str]) -> dict:
+    """The supervisor part of the summary from its ``supervisor.json``; appends problems:
+    any fault, or a final state other than ``disarmed`` for ``plant done``."""
+    from structctl_ros.core.supervision import PLANT_DONE
+
+    if data is None:
+        problems.append("node supervisor wrote no final stats")
+        return {}
+    st = data.get("stats", {})
+    out = {"state": st.get("supervisor_state"), "reason": st.get("state_reason"),
+           "faults_total": st.get("faults_total"),
+           "detection_delay_s_max": _finite(st.get("detection_delay_s_max")),
+           "faults": _json_list(st.get("faults")), "state_log": _json_list(st.get("state_log"))}
+    if data.get("failure"):
+        problems.append(f"node supervisor: {data['failure']}")
+    if out["faults_total"]:
+        kinds = ", ".join(f"{f.get('kind')}({f.get('source')})" for f in out["faults"])
+        problems.append(f"supervisor detected {out['faults_total']} fault(s): {kinds}")
+    if (out["state"], out["reason"]) != ("disarmed", PLANT_DONE):
+        problems.append(f"supervisor ended in state {out['state']!r} ({out['reason']}), expected "
+                        f"'disarmed' ({PLANT_DONE})")
+    return out
 
 
 def format_summary(s: dict) -> str:
@@ -395,8 +518,8 @@ def format_summary(s: dict) -> str:
             mark = " <- top" if name == r["top_dof"] else ""
             lines.append(f"  {name:<12} {r['peak_m'][i]:11.4e} ({r['peak_uncontrolled_m'][i]:10.4e})"
                          f"   {r['rms_m'][i]:11.4e} ({r['rms_uncontrolled_m'][i]:10.4e}){mark}")
-        lines.append(f"  top DOF {r['top_dof']}: peak reduction {r['top_peak_reduction_pct']}%, "
-                     f"rms reduction {r['top_rms_reduction_pct']}%")
+        lines.append(f"  top DOF {r['top_dof']}: peak reduction {_pct(r['top_peak_reduction_pct'])}, "
+                     f"rms reduction {_pct(r['top_rms_reduction_pct'])}")
         e = s["effort"]
         for i, name in enumerate(e["actuators"]):
             lines.append(f"  force {name}: peak {e['peak_n'][i]:.4g} N, rms {e['rms_n'][i]:.4g} N")
@@ -411,34 +534,29 @@ def format_summary(s: dict) -> str:
                  f"deadline misses {t['deadline_misses']}")
     lines.append(f"  safety {s['safety']}")
     lines.append(f"  dropped {s['dropped']}")
+    sup = s.get("supervisor")
+    if sup:
+        delay = sup.get("detection_delay_s_max")
+        lines.append(f"  supervisor: {sup.get('state')} ({sup.get('reason')}), faults {sup.get('faults_total')}"
+                     + (f", max detection delay {1e3 * delay:.1f} ms" if delay is not None else ""))
+        for f in sup.get("faults", []):
+            lines.append(f"    fault {f.get('kind')}({f.get('source')}): {f.get('detail')}")
     lines.append("  HEALTHY" if s["healthy"] else "  UNHEALTHY: " + "; ".join(s["problems"]))
     return "\n".join(lines)
 
 
+def _pct(value) -> str:
+    return "n/a" if value is None else f"{value:.1f}%"
+
+
 def write_plot(path: str, scenario, run_dir: Path, n_steps: int) -> None:
-    """Top-DOF displacement (uncontrolled vs controlled) and actuator forces, matplotlib Agg."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """Top-DOF displacement (uncontrolled vs live) and actuator forces (:func:`plots.plot_response`)."""
     from structctl_ros.core.closed_loop import physical_displacement, simulate_closed_loop
+    from structctl_ros.plots import plot_response
 
     trace = load_trace(run_dir)
     unc = simulate_closed_loop(scenario, None, n_steps=n_steps)
     disp = physical_displacement(scenario, trace["x"][:-1])
-    t = trace["t"]
-    top = scenario.structure.dof_names[-1]
-    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
-    ax1.plot(t, unc.displacement[:, -1], label="uncontrolled", lw=0.8)
-    ax1.plot(t, disp[:, -1], label="controlled (live nodes)", lw=0.8)
-    ax1.set_ylabel(f"{top} displacement [m]")
-    ax1.legend()
-    for i, act in enumerate(scenario.actuators):
-        ax2.plot(t, trace["u"][:, i], label=act.name, lw=0.8)
-    ax2.set_ylabel("force [N]")
-    ax2.set_xlabel("t [s]")
-    ax2.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    plot_response(trace["t"], unc.displacement[:, -1], disp[:, -1], trace["u"], path,
+                  dof_name=scenario.structure.dof_names[-1],
+                  force_names=[a.name for a in scenario.actuators])

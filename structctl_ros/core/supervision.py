@@ -47,7 +47,7 @@ from .errors import ConfigError
 
 __all__ = ["Fault", "SignalCheck", "WatchdogConfig", "Watchdog", "SupervisorStateMachine",
            "Decision", "STATES", "RECOVERABLE_KINDS", "FAULT_KINDS", "next_transition",
-           "next_step", "describe_poles"]
+           "next_step", "describe_poles", "recorder_target"]
 
 STATES = ("idle", "configuring", "armed", "running", "safe_mode", "disarmed")
 FAULT_KINDS = ("stale", "displacement_limit", "force_limit", "non_finite", "node_silent",
@@ -55,6 +55,7 @@ FAULT_KINDS = ("stale", "displacement_limit", "force_limit", "non_finite", "node
 RECOVERABLE_KINDS = frozenset({"stale", "node_silent", "node_state"})
 LIFECYCLE_LABELS = ("unconfigured", "inactive", "active", "finalized", "absent", "unresponsive")
 SAFE_MODE_ACTIONS = ("zero", "output_feedback")
+PLANT_DONE = "plant done"   # disarm reason at the end of a run (not a fault)
 
 
 @dataclass(frozen=True)
@@ -359,6 +360,21 @@ def next_step(order: Sequence[str], observed: Mapping[str, str],
         step = next_transition(current, target)
         return (node, step) if step is not None else None
     return None
+
+
+def recorder_target(state: str, *, others_settled: bool, drained: bool) -> str | None:
+    """Lifecycle target of a supervised recorder: first up, last down.
+
+    ``None`` in ``idle`` (left alone); ``active`` from the first arm on, through safe mode
+    (a fault is exactly what must be on record); ``inactive`` only once the machine is
+    ``disarmed``, every other managed node has settled at its target (``others_settled``)
+    and the recorder had time to store what is still in flight (``drained``).
+    """
+    if state == "idle":
+        return None
+    if state == "disarmed" and others_settled and drained:
+        return "inactive"
+    return "active"
 
 
 def describe_poles(poles: Iterable[complex]) -> str:

@@ -404,39 +404,50 @@ def build_parser(prog: str = "recorder") -> argparse.ArgumentParser:
 
 
 def add_record_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options shared by ``recorder`` and ``structctl bag record``."""
-    parser.add_argument("--topics", nargs="*", default=[], metavar="TOPIC",
+    """Options shared by ``recorder`` and ``structctl bag record``.
+
+    Every option defaults to ``None`` (= not given): only options given explicitly
+    override the node's parameters (``--ros-args --params-file``, ``-p``); the
+    parameter defaults are :data:`PARAMETER_DEFAULTS`.
+    """
+    d = PARAMETER_DEFAULTS
+    parser.add_argument("--topics", nargs="*", default=None, metavar="TOPIC",
                         help="topics to record (default: all discovered topics)")
-    parser.add_argument("-o", "--output", "--bag-dir", dest="bag_dir", default="",
+    parser.add_argument("-o", "--output", "--bag-dir", dest="bag_dir", default=None,
                         help="bag directory (default: bags/<run-name or timestamp>)")
-    parser.add_argument("--run-name", default="", help="names the default bag directory")
-    parser.add_argument("--compression", choices=COMPRESSIONS, default="none")
-    parser.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES",
-                        help="split files at this size (0 = never)")
-    parser.add_argument("--max-bag-duration", type=float, default=0.0, metavar="S",
-                        help="split files after this many seconds (0 = never)")
-    parser.add_argument("--chunk-size", type=int, default=PARAMETER_DEFAULTS["chunk_size_bytes"],
-                        metavar="BYTES", help="MCAP chunk size (each chunk is flushed)")
-    parser.add_argument("--queue-depth", type=int, default=PARAMETER_DEFAULTS["queue_depth"])
+    parser.add_argument("--run-name", default=None, help="names the default bag directory")
+    parser.add_argument("--compression", choices=COMPRESSIONS, default=None,
+                        help=f"chunk compression (default: {d['compression']})")
+    parser.add_argument("--max-bag-size", type=int, default=None, metavar="BYTES",
+                        help="split files at this size (default: 0 = never)")
+    parser.add_argument("--max-bag-duration", type=float, default=None, metavar="S",
+                        help="split files after this many seconds (default: 0 = never)")
+    parser.add_argument("--chunk-size", type=int, default=None, metavar="BYTES",
+                        help=f"MCAP chunk size, each chunk is flushed (default: {d['chunk_size_bytes']})")
+    parser.add_argument("--queue-depth", type=int, default=None,
+                        help=f"subscription depth (default: {d['queue_depth']})")
     parser.add_argument("--duration", type=float, default=0.0, metavar="S",
                         help="stop after this many seconds (0 = until Ctrl-C/SIGTERM)")
 
 
+OVERRIDES = {"topics": "topics", "bag_dir": "bag_dir", "run_name": "run_name",
+             "compression": "compression", "max_bag_size": "max_bag_size_bytes",
+             "max_bag_duration": "max_bag_duration_s", "chunk_size": "chunk_size_bytes",
+             "queue_depth": "queue_depth"}
+
+
 def overrides_from_args(args: argparse.Namespace) -> list[Parameter]:
-    values = {
-        "topics": list(args.topics),
-        "bag_dir": args.bag_dir,
-        "run_name": args.run_name,
-        "compression": args.compression,
-        "max_bag_size_bytes": args.max_bag_size,
-        "max_bag_duration_s": float(args.max_bag_duration),
-        "chunk_size_bytes": args.chunk_size,
-        "queue_depth": args.queue_depth,
-    }
+    """Parameter overrides for the options given explicitly (not None; ``--topics``
+    with no names counts as not given)."""
     out = []
-    for key, value in values.items():
-        if key == "topics" and not value:
+    for attr, key in OVERRIDES.items():
+        value = getattr(args, attr, None)
+        if value is None or (key == "topics" and not value):
             continue
+        if key == "topics":
+            value = list(value)
+        elif key == "max_bag_duration_s":
+            value = float(value)
         out.append(Parameter(key, value=value))
     return out
 

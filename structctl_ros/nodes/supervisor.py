@@ -49,12 +49,12 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool
+from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
 from structctl_ros.core.errors import ConfigError
-from structctl_ros.core.supervision import (Fault, SignalCheck, SupervisorStateMachine, Watchdog,
-                                            WatchdogConfig, next_step)
+from structctl_ros.core.supervision import (PLANT_DONE, Fault, SignalCheck, SupervisorStateMachine, Watchdog,
+                                            WatchdogConfig, next_step, recorder_target)
 
 from .common import (JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, latched_qos,
                      load_design_param, load_scenario_param, main as node_main, sensor_qos, stamp_to_ns,
@@ -67,7 +67,6 @@ TRANSITION_RESULT = {"configure": "inactive", "activate": "active", "deactivate"
 TOPIC_FIELDS = {"sensors": "position", "estimate": "position", "truth": "position",
                 "command": "effort", "applied": "effort"}
 RECENT = 20
-PLANT_DONE = "plant done"
 
 
 def _now() -> float:
@@ -101,6 +100,11 @@ class SupervisorNode(StructNode):
                   "unresponsive (configure loads the scenario and design: allow for it)"),
         ParamSpec("bringup_timeout_s", 60.0, "configuring/armed longer than this -> disarmed"),
         ParamSpec("truth_topic", "truth", "JointState: plant state (only read with displacement_source truth)"),
+        ParamSpec("recorder_node", "", "recorder to manage as well (empty = none): brought up before, "
+                  "deactivated after the managed nodes; heartbeat = its ~/stats; its faults are "
+                  "reported but never cause safe mode"),
+        ParamSpec("recorder_drain_s", 3.0, "after a disarm, keep the recorder active this long once "
+                  "the other nodes are inactive (messages still in flight)"),
     )
 
     def __init__(self, **kwargs) -> None:
@@ -130,6 +134,14 @@ class SupervisorNode(StructNode):
         self.design = load_design_param(str(self.p("design_file")), sc)
         self.scenario = sc
         nodes = [str(n) for n in self.p("managed_nodes")]
+        recorder = str(self.p("recorder_node")).strip() or None
+        if recorder is not None and recorder in nodes:
+            raise ConfigError("recorder_node", f"{recorder!r} is also in managed_nodes {nodes}; "
+                              "name the recorder only here", source="parameter")
+        self.recorder_drain_s = float(self.p("recorder_drain_s"))
+        if not (math.isfinite(self.recorder_drain_s) and self.recorder_drain_s >= 0):
+            raise ConfigError("recorder_drain_s", f"expected >= 0, got {self.recorder_drain_s}",
+                              source="parameter")
         controller = str(self.p("controller_node"))
         action = str(self.p("safe_mode_action"))
         self.sm = None
@@ -156,20 +168,24 @@ class SupervisorNode(StructNode):
             sel = np.eye(len(sc.sensors))[rows]
             checks["sensors"] = SignalCheck(quantity="displacement", limit=disp_limit, selection=sel)
         self.wd_config = WatchdogConfig(period_s=sc.dt_s, stale_after_periods=self._positive("stale_after_periods"),
-                                        topics=tuple(topics), checks=checks, nodes=tuple(nodes),
+                                        topics=tuple(topics), checks=checks,
+                                        nodes=tuple(nodes) + ((recorder,) if recorder else ()),
                                         heartbeat_timeout_s=self._positive("heartbeat_timeout_s"))
         self.poll_s = self._positive("poll_period_s")
         self.service_timeout_s = self._positive("service_timeout_s")
         self.transition_timeout_s = self._positive("transition_timeout_s")
         self.bringup_timeout_s = self._positive("bringup_timeout_s")
         self.nodes, self.controller, self.action = nodes, controller, action
+        self.recorder = recorder
+        self.all_nodes = ([recorder] if recorder else []) + nodes
+        self._settled_since: float | None = None
         self.ns = self.get_namespace().rstrip("/")
-        self.fqn = {n: f"{self.ns}/{n}" for n in nodes}
+        self.fqn = {n: f"{self.ns}/{n}" for n in self.all_nodes}
         self.by_fqn = {v: k for k, v in self.fqn.items()}
 
         self.watchdog = Watchdog(self.wd_config, t0_s=_now())
         self.sm = sm
-        self.observed: dict[str, str] = {n: "absent" for n in nodes}
+        self.observed: dict[str, str] = {n: "absent" for n in self.all_nodes}
         self.node_status: dict[str, tuple[float, DiagnosticStatus]] = {}
         self.faults: list[Fault] = []
         self.transitions: list[tuple[float, str, str, bool]] = []
@@ -183,12 +199,15 @@ class SupervisorNode(StructNode):
         self._last_zero_stamp = -1
         self.arm_refusal: str | None = None
         self._clients = []
-        self.get_state = {n: self._client(GetState, f"{n}/get_state") for n in nodes}
-        self.change_state = {n: self._client(ChangeState, f"{n}/change_state") for n in nodes}
+        self.get_state = {n: self._client(GetState, f"{n}/get_state") for n in self.all_nodes}
+        self.change_state = {n: self._client(ChangeState, f"{n}/change_state") for n in self.all_nodes}
         self.set_params = self._client(SetParameters, f"{controller}/set_parameters")
 
         qos = sensor_qos(10, "best_effort")
         self.make_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, diagnostics_qos())
+        self.recorder_stats: dict[str, Any] = {}
+        if recorder:
+            self.make_subscription(String, f"{recorder}/stats", self._on_recorder_stats, 10)
         subscribed = set(topics) | set(checks) | {"sensors"}
         for key in sorted(subscribed):
             topic = str(self.p("truth_topic" if key == "truth" else f"{key}_topic"))
@@ -289,6 +308,19 @@ class SupervisorNode(StructNode):
             level = status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
             self._handle(self.watchdog.update_heartbeat(t, node, level=level, message=status.message))
 
+    def _on_recorder_stats(self, msg: String) -> None:
+        """The recorder's ``~/stats`` JSON is its heartbeat (it publishes no diagnostics)."""
+        if self.sm is None:
+            return
+        try:
+            self.recorder_stats = json.loads(msg.data)
+        except ValueError:
+            self.recorder_stats = {"unreadable_stats": msg.data[:200]}
+        errors = self.recorder_stats.get("write_errors", 0)
+        level = 1 if isinstance(errors, int) and errors > 0 else 0
+        self._handle(self.watchdog.update_heartbeat(_now(), self.recorder, level=level,
+                                                    message=f"write_errors {errors}"))
+
     def _on_data(self, key: str, msg: JointState) -> None:
         if self.sm is None:
             return
@@ -324,7 +356,7 @@ class SupervisorNode(StructNode):
             topics = [x for x in self.wd_config.topics if not (self.sm.publishes_zero and x == "command")]
             faults += self.watchdog.check(t, topics=topics)
         if state in ("armed", "running", "safe_mode"):
-            faults += self.watchdog.check(t, topics=(), nodes=self.nodes)
+            faults += self.watchdog.check(t, topics=(), nodes=self.all_nodes)
         if state in ("configuring", "armed") and t - self.state_since > self.bringup_timeout_s:
             late = [f"{n}={self.observed[n]}" for n in self.nodes if self.observed[n] != "active"]
             faults.append(Fault("transition_failed", "supervisor", f"bring-up not finished within "
@@ -335,8 +367,9 @@ class SupervisorNode(StructNode):
 
     def _advance(self, t: float) -> None:
         watched = [x for x in self.wd_config.topics if not (self.sm.publishes_zero and x == "command")]
+        cleared = not [f for f in self.watchdog.faults_of() if f.source != self.recorder]
         changed = self.sm.on_nodes(t, self.observed, data_fresh=self.watchdog.fresh(watched),
-                                   faults_cleared=not self.watchdog.faults_of())
+                                   faults_cleared=cleared)
         if changed:
             self._on_state_change()
         self._reconcile()
@@ -348,7 +381,9 @@ class SupervisorNode(StructNode):
         for f in faults:
             self.faults.append(f)
             self.get_logger().error(f"fault {f} (detected {f.delay_s:.4g} s after the last good message)")
-        if self.sm.on_faults(faults[0].t_s, faults):
+        # a lost recorder is reported, but never takes the structure into safe mode
+        faults = [f for f in faults if self.recorder is None or f.source != self.recorder]
+        if faults and self.sm.on_faults(faults[0].t_s, faults):
             self._on_state_change()
             self._reconcile()
 
@@ -359,6 +394,8 @@ class SupervisorNode(StructNode):
         targets = self.sm.targets()
         for n in self.nodes:
             self.watchdog.expect(n, targets.get(n) if state in ("running", "safe_mode") else None)
+        if self.recorder:
+            self.watchdog.expect(self.recorder, "active" if state in ("running", "safe_mode") else None)
         if state == "armed":
             self.watchdog.reset(t, topics=self.wd_config.topics)
         if state == "safe_mode":
@@ -371,7 +408,7 @@ class SupervisorNode(StructNode):
 
     # ---- lifecycle calls -------------------------------------------------------------
     def _poll_states(self, t: float) -> None:
-        for node in self.nodes:
+        for node in self.all_nodes:
             pending = self._pending_state.get(node)
             if pending is not None:
                 if t - pending[1] > self.service_timeout_s:
@@ -410,7 +447,7 @@ class SupervisorNode(StructNode):
     def _reconcile(self) -> None:
         if self._pending_change is not None or self.sm is None:
             return
-        step = next_step(self.nodes, self.observed, self.sm.targets())
+        step = next_step(self.all_nodes, self.observed, self._targets())
         if step is None:
             return
         node, transition = step
@@ -422,6 +459,23 @@ class SupervisorNode(StructNode):
         future = client.call_async(request)
         self._pending_change = (node, transition, future, _now())
         future.add_done_callback(lambda fut: self._on_change_state(node, transition, fut))
+
+    def _targets(self) -> dict[str, str]:
+        """The state machine's targets plus the recorder's (first up, last down)."""
+        targets = self.sm.targets()
+        if not self.recorder:
+            return targets
+        t = _now()
+        settled = all(self.observed.get(n) == targets.get(n) for n in self.nodes)
+        if not settled:
+            self._settled_since = None
+        elif self._settled_since is None:
+            self._settled_since = t
+        drained = self._settled_since is not None and t - self._settled_since >= self.recorder_drain_s
+        want = recorder_target(self.sm.state, others_settled=settled, drained=drained)
+        if want is not None:
+            targets[self.recorder] = want
+        return targets
 
     def _on_change_state(self, node: str, transition: str, future) -> None:
         pending = self._pending_change
@@ -521,7 +575,7 @@ class SupervisorNode(StructNode):
         }
         if self.arm_refusal:
             out["arm_refusal"] = self.arm_refusal
-        for n in self.nodes:
+        for n in self.all_nodes:
             out[f"lifecycle_{n}"] = self.observed[n]
         return out
 
@@ -541,11 +595,19 @@ class SupervisorNode(StructNode):
         out = []
         own = self.get_fully_qualified_name()
         t = _now()
-        for n in self.nodes:
+        for n in self.all_nodes:
             entry = self.node_status.get(n)
             status = DiagnosticStatus(name=f"{own}/{n}", hardware_id="structctl_ros")
             extra = [KeyValue(key="lifecycle_state", value=self.observed[n])]
-            if entry is None:
+            if n == self.recorder:
+                hb = self.watchdog.last_heartbeat_s.get(n)
+                status.level = DiagnosticStatus.OK if hb is not None else DiagnosticStatus.STALE
+                status.message = "recording" if hb is not None else "no stats received"
+                if hb is not None:
+                    extra.append(KeyValue(key="heartbeat_age_s", value=_kv(t - hb)))
+                extra += [KeyValue(key=str(k), value=json.dumps(v) if isinstance(v, dict) else _kv(v))
+                          for k, v in self.recorder_stats.items()]
+            elif entry is None:
                 status.level, status.message = DiagnosticStatus.STALE, "no diagnostics received"
             else:
                 rx, src = entry
