@@ -4,8 +4,12 @@ Per sample ``k`` (``t_k = k dt_s``, ``u_{-1} = 0``)::
 
     y_k    = plant.output(u_{k-1}, w_k) + v_k
     xhat_k = estimator.update(t_k, y_k, u_{k-1})          # if the design has an estimator
-    u_k    = saturation(law.update(t_k, xhat_k or y_k))
+    u_k    = saturation(law.update(t_k, y_k if law.signal == "output" else xhat_k))
     plant.step(u_k, w_k)
+
+``plant = scenario.make_plant()``: the sampled linear model, or for Lagrangian models the
+nonlinear equations of motion seen in deviations from the operating point (the design's
+coordinates), started from ``scenario.initial_state``.
 
 The live ROS loop must reproduce this to 1e-9, so nothing here depends on wall time
 and nothing is randomized beyond the scenario's precomputed ``w`` and ``v``.
@@ -17,7 +21,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError, SimulationError
-from .simulate import DiscretePlant
 
 __all__ = ["ClosedLoopResult", "simulate_closed_loop", "physical_displacement", "runtime_for", "design_for"]
 
@@ -160,7 +163,7 @@ def simulate_closed_loop(scenario, design=None, *, law: str | None = None,
     n = int(n)
     dss = scenario.discrete
     m, p = dss.n_inputs, dss.n_outputs
-    plant = DiscretePlant(dss)
+    plant = scenario.make_plant()
     if design is None:
         estimator, control_law, saturation = None, None, None
     else:
@@ -180,10 +183,9 @@ def simulate_closed_loop(scenario, design=None, *, law: str | None = None,
         if control_law is not None:
             if estimator is not None:
                 xhat[k] = estimator.update(t_k, y[k], u_prev)
-                signal = xhat[k]
-            else:
-                signal = y[k]
-            u[k] = control_law.update(t_k, signal)
+            # direct output feedback reads y_k, state feedback the estimate (as nodes/controller.py)
+            output_law = getattr(control_law, "signal", "state") == "output" or estimator is None
+            u[k] = control_law.update(t_k, y[k] if output_law else xhat[k])
             saturation.apply(u[k])
         plant.step(u[k], w[k])
         x[k + 1] = plant.state

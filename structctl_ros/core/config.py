@@ -27,7 +27,8 @@ from .schema import (REQUIRED, Flag, ListOf, Matrix, Number, NumberOrList, OneOr
                      Text, index, join)
 
 __all__ = ["SCHEMA", "CONTROLLER_METHODS", "ESTIMATOR_METHODS", "BUILTIN_RECORDS", "STOCHASTIC_RECORDS",
-           "load_config", "validate_config", "build_scenario", "load_scenario", "n_dof_of"]
+           "load_config", "validate_config", "build_scenario", "load_scenario", "n_dof_of",
+           "lagrangian_model_keys", "LAGRANGIAN_STRUCTURE_KEYS", "PLANTS", "INTEGRATORS"]
 
 # --------------------------------------------------------------------------- schema pieces
 _pos = dict(minimum=0.0, exclusive_minimum=True)
@@ -90,6 +91,49 @@ _STRUCTURES = {
         "sparse": Flag(default=False),
     }),
 }
+
+#: keys of a ``type: lagrangian`` structure besides the model keys of ``core/lagrange.py``
+LAGRANGIAN_STRUCTURE_KEYS = ("model_file", "model_source", "linearize_about", "input_limits_n")
+
+_LINEARIZE_ABOUT = Record({
+    "q": ListOf(Number(), default=None, allow_none=True, min_len=1),
+    "u": ListOf(Number(), default=None, allow_none=True),
+}, default={})
+
+
+class _Lagrangian(Record):
+    """``type: lagrangian``: model keys inline (``core/lagrange.py`` format; a ``model_file``
+    is merged in by :func:`validate_config` first) + ``linearize_about`` + ``input_limits_n``."""
+
+    def __init__(self) -> None:
+        super().__init__(fields={})
+
+    def check(self, value: Any, path: str) -> Any:
+        from .lagrange import lagrangian_from_dict
+
+        if not isinstance(value, Mapping):
+            raise ConfigError(path, f"expected a mapping, got {type(value).__name__}")
+        if value.get("model_file") is not None:
+            raise ConfigError(join(path, "model_file"), "cannot be resolved here; validate with "
+                                                        "load_config / validate_config(base_dir=...)")
+        raw = {k: copy.deepcopy(v) for k, v in value.items() if k not in LAGRANGIAN_STRUCTURE_KEYS}
+        lagrangian_from_dict(raw, field_prefix=path + ".")
+        limits = value.get("input_limits_n") or {}
+        if not isinstance(limits, Mapping):
+            raise ConfigError(join(path, "input_limits_n"), f"expected a mapping input: limit, got {limits!r}")
+        lim = {str(k): _positive().check(v, join(join(path, "input_limits_n"), str(k))) for k, v in limits.items()}
+        source = value.get("model_source")
+        return {**raw, "model_source": None if source is None else Text().check(source, join(path, "model_source")),
+                "linearize_about": _LINEARIZE_ABOUT.check(value.get("linearize_about"), join(path, "linearize_about")),
+                "input_limits_n": lim}
+
+
+def lagrangian_model_keys(structure: Mapping) -> dict:
+    """The ``core/lagrange.py`` model mapping of a validated ``type: lagrangian`` structure."""
+    return {k: v for k, v in structure.items() if k != "type" and k not in LAGRANGIAN_STRUCTURE_KEYS}
+
+
+_STRUCTURES["lagrangian"] = _Lagrangian()
 
 _ratio = Number(minimum=0.0, maximum=1.0, exclusive_maximum=True)
 
@@ -170,10 +214,21 @@ _DISTURBANCE = Tagged({
     "noise": Record(_force_fields(std_n=_nonnegative()), exactly_one=(("dof", "x_m"),)),
 })
 
+PLANTS = ("linear", "nonlinear")
+INTEGRATORS = ("auto", "rk4", "implicit_midpoint", "trapezoidal")
+#: simulation keys left out of the canonical config when unset (keeps existing config hashes)
+_OPTIONAL_SIMULATION = ("plant", "integrator", "substeps", "initial_q", "initial_qdot")
+
 _SIMULATION = Record({
     "rate_hz": _positive(default=1000.0, maximum=1e6),
     "duration_s": _positive(default=10.0),
     "seed": Number(default=0, integer=True, minimum=0, maximum=2**63 - 1),
+    # lagrangian structures (plant/integrator/substeps) and physical models (initial state):
+    "plant": Text(default=None, allow_none=True, choices=PLANTS),
+    "integrator": Text(default=None, allow_none=True, choices=INTEGRATORS),
+    "substeps": Number(default=None, allow_none=True, integer=True, minimum=1, maximum=1000),
+    "initial_q": ListOf(Number(), default=None, allow_none=True, min_len=1),
+    "initial_qdot": ListOf(Number(), default=None, allow_none=True, min_len=1),
 }, default={})
 
 #: keys every controller method accepts (see ``scenario.design_arguments``)
@@ -312,6 +367,8 @@ def n_dof_of(structure: dict) -> int:
         return len(structure["masses_kg"])
     if kind == "shear_building":
         return structure["floors"]
+    if kind == "lagrangian":
+        return len(structure["coordinates"])
     ne = structure["n_elements"]
     if kind == "beam":
         removed = {"clamped": 2, "pinned": 1, "free": 0}
@@ -328,6 +385,8 @@ def _check_structure(s: dict) -> int:
         _check_chain(s)
     elif kind == "shear_building":
         _check_shear(s)
+    elif kind == "lagrangian":
+        _check_lagrangian(s)
     else:
         _check_points(s)
     n = n_dof_of(s)
@@ -335,6 +394,70 @@ def _check_structure(s: dict) -> int:
         raise ConfigError("structure.n_elements", f"the boundary conditions leave no free DOF with "
                                                   f"{s['n_elements']} element(s)")
     return n
+
+
+def _check_lagrangian(s: dict) -> None:
+    n, inputs = len(s["coordinates"]), list(s.get("inputs") or [])
+    lin = s["linearize_about"]
+    for key, size, what in (("q", n, f"coordinates {list(s['coordinates'])}"), ("u", len(inputs), f"inputs {inputs}")):
+        if lin[key] is not None and len(lin[key]) != size:
+            raise ConfigError(f"structure.linearize_about.{key}", f"expected {size} values (one per {what}), "
+                                                                  f"got {len(lin[key])}")
+    for name in s["input_limits_n"]:
+        if name not in inputs:
+            raise ConfigError(f"structure.input_limits_n.{name}", f"expected one of the inputs {inputs}")
+
+
+def _check_lagrangian_scenario(cfg: dict) -> None:
+    """What a linearized Lagrangian model cannot take (and why)."""
+    s = cfg["structure"]
+    inputs = list(s.get("inputs") or [])
+    if cfg["damping"]["type"] not in ("explicit", "none"):
+        raise ConfigError("damping.type", f"{cfg['damping']['type']!r} would damp only the linearization; "
+                                          "give the model a dissipation function (structure.dissipation)")
+    if cfg["model"]["coordinates"] != "physical":
+        raise ConfigError("model.coordinates", "a lagrangian structure is simulated in its coordinates "
+                                               "[q; q_dot]: use 'physical' (the design is modal anyway)")
+    if cfg["actuators"]:
+        raise ConfigError("actuators", f"a lagrangian structure's actuators are its inputs {inputs}; "
+                                       "remove this list (limits: structure.input_limits_n)")
+    for i, sen in enumerate(cfg["sensors"]):
+        if sen["kind"] == "acceleration":
+            raise ConfigError(index("sensors", i) + ".kind", "a lagrangian structure has displacement and "
+                                                             "velocity sensors on its coordinates only")
+        if sen["absolute"]:
+            raise ConfigError(index("sensors", i) + ".absolute", "a lagrangian structure has no ground motion")
+    for i, d in enumerate(cfg["disturbance"]):
+        if d["type"] == "ground_motion":
+            raise ConfigError(index("disturbance", i) + ".type", "a lagrangian structure has no ground motion; "
+                                                                 "use force disturbances at a coordinate (dof)")
+
+
+def _check_simulation(cfg: dict, n: int) -> None:
+    sim, lagrangian = cfg["simulation"], cfg["structure"]["type"] == "lagrangian"
+    for key in ("initial_q", "initial_qdot"):
+        if sim[key] is None:
+            continue
+        if len(sim[key]) != n:
+            raise ConfigError(f"simulation.{key}", f"expected {n} values (one per DOF), got {len(sim[key])}")
+        if not lagrangian and cfg["model"]["coordinates"] != "physical":
+            raise ConfigError(f"simulation.{key}", "only used with model.coordinates: physical "
+                                                   "or a lagrangian structure")
+    if lagrangian:
+        defaults = {"plant": "nonlinear", "integrator": "auto", "substeps": 1}
+        for key, value in defaults.items():
+            if sim[key] is None:
+                sim[key] = value
+        return
+    for key in ("integrator", "substeps"):
+        if sim[key] is not None:
+            raise ConfigError(f"simulation.{key}", "only used with a lagrangian structure (nonlinear plant)")
+    if sim["plant"] == "nonlinear":
+        raise ConfigError("simulation.plant", f"'nonlinear' needs a lagrangian structure, this is "
+                                              f"{cfg['structure']['type']!r}")
+    for key in _OPTIONAL_SIMULATION:
+        if sim[key] is None:
+            del sim[key]
 
 
 def _structure_has_damping(s: dict) -> str | None:
@@ -428,13 +551,41 @@ def _check_record(d: dict, path: str) -> None:
             raise ConfigError(join(path, key), f"only used with record {' or '.join(STOCHASTIC_RECORDS)}")
 
 
-def validate_config(raw: Mapping) -> dict:
+def _merge_model_file(raw: Mapping, base_dir: Path | None) -> Mapping:
+    """Inline ``structure.model_file`` of a lagrangian structure: the file's keys, overridden by
+    the keys given next to ``model_file`` (``parameters`` merged); recorded as ``model_source``."""
+    s = raw.get("structure") if isinstance(raw, Mapping) else None
+    if not isinstance(s, Mapping) or s.get("type") != "lagrangian" or s.get("model_file") is None:
+        return raw
+    name = s["model_file"]
+    if not isinstance(name, str) or not name:
+        raise ConfigError("structure.model_file", f"expected a file name, got {name!r}")
+    p = Path(name)
+    if not p.is_absolute() and base_dir is not None:
+        p = base_dir / p
+    model = _read_yaml(p, "structure.model_file")
+    if not isinstance(model, Mapping):
+        raise ConfigError("structure.model_file", f"{str(p)!r}: expected a mapping (a lagrangian model)")
+    model = {k: copy.deepcopy(v) for k, v in model.items() if k != "type"}
+    own = {k: copy.deepcopy(v) for k, v in s.items() if k != "model_file"}
+    params = own.pop("parameters", None)
+    if params is not None:
+        if not isinstance(params, Mapping):
+            raise ConfigError("structure.parameters", f"expected a mapping name: number, got {params!r}")
+        own["parameters"] = {**(model.get("parameters") or {}), **params}
+    merged = {**model, **own, "model_source": name}
+    return {**raw, "structure": merged}
+
+
+def validate_config(raw: Mapping, *, base_dir: str | os.PathLike | None = None) -> dict:
     """Validate a scenario mapping and fill in defaults.
 
     Parameters
     ----------
     raw : mapping
         Parsed YAML (plain dicts, lists, numbers, strings).
+    base_dir : path, optional
+        Directory relative ``structure.model_file`` names are resolved in (default: cwd).
 
     Returns
     -------
@@ -448,7 +599,7 @@ def validate_config(raw: Mapping) -> dict:
     ConfigError
         Naming the first offending field, e.g. ``actuators[1].dof``.
     """
-    cfg = SCHEMA.check(raw, "")
+    cfg = SCHEMA.check(_merge_model_file(raw, None if base_dir is None else Path(base_dir)), "")
     s = cfg["structure"]
     n = _check_structure(s)
     _check_damping(cfg["damping"], s, n)
@@ -458,6 +609,9 @@ def validate_config(raw: Mapping) -> dict:
             _check_location(item, index(section, i), n, s)
         _check_unique([item["name"] for item in cfg[section]], section)
     cfg["disturbance"] = _check_disturbances(cfg["disturbance"], n, s, cfg["simulation"])
+    if s["type"] == "lagrangian":
+        _check_lagrangian_scenario(cfg)
+    _check_simulation(cfg, n)
     sim = cfg["simulation"]
     if round(sim["duration_s"] * sim["rate_hz"]) < 1:
         raise ConfigError("simulation.duration_s", f"{sim['duration_s']:g} s is shorter than one sample "
@@ -495,23 +649,28 @@ def load_config(path: str | os.PathLike) -> dict:
     ConfigError
         If the file cannot be read or parsed (field ``<file>``) or is invalid.
     """
+    p = Path(path)
+    raw = _read_yaml(p, "<file>")
+    if raw is None:
+        raise ConfigError("<root>", f"{str(p)!r} is empty; expected a mapping with at least 'structure'")
+    return validate_config(raw, base_dir=p.resolve().parent)
+
+
+def _read_yaml(p: Path, field: str):
+    """Parsed YAML of file ``p`` (ConfigError naming ``field`` if unreadable or invalid)."""
     import yaml
 
-    p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ConfigError("<file>", f"cannot read {str(p)!r}: {exc.strerror or exc}") from None
+        raise ConfigError(field, f"cannot read {str(p)!r}: {exc.strerror or exc}") from None
     try:
-        raw = yaml.load(text, Loader=_yaml_loader())
+        return yaml.load(text, Loader=_yaml_loader())
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise ConfigError("<file>", f"{str(p)!r} is not valid YAML{where}: "
-                                    f"{getattr(exc, 'problem', None) or exc}") from None
-    if raw is None:
-        raise ConfigError("<root>", f"{str(p)!r} is empty; expected a mapping with at least 'structure'")
-    return validate_config(raw)
+        raise ConfigError(field, f"{str(p)!r} is not valid YAML{where}: "
+                                 f"{getattr(exc, 'problem', None) or exc}") from None
 
 
 def build_scenario(cfg: Mapping, *, source_path: str | os.PathLike | None = None):

@@ -28,11 +28,12 @@ from typing import Iterator, Mapping
 import numpy as np
 
 from .config import validate_config
-from .errors import ConfigError, StructCtlError
+from .errors import ConfigError, SimulationError, StructCtlError
+from .simulate import DiscretePlant
 from .schema import index, join
 
-__all__ = ["Scenario", "build", "build_structure", "apply_damping", "config_sha256",
-           "disturbance_signals", "ground_acceleration"]
+__all__ = ["Scenario", "LagrangianSystem", "DeviationPlant", "build", "build_structure", "apply_damping",
+           "config_sha256", "disturbance_signals", "ground_acceleration", "lagrangian_system"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,6 +71,12 @@ class Scenario:
         The ``controller`` / ``estimator`` sections, for ``control.design_from_model``.
     source_path : str or None
         The YAML file the scenario came from (extension to the contract).
+    lagrangian : LagrangianSystem or None
+        For ``structure.type: lagrangian``: the derived equations, the nonlinear dynamics
+        and the linearization the state space is (extension to the contract).
+    initial_state : (ns,) ndarray or None
+        ``x_0`` of :meth:`make_plant` in the plant's state coordinates (deviation from the
+        equilibrium for lagrangian models); None = zeros.
     """
 
     name: str
@@ -90,6 +97,33 @@ class Scenario:
     controller_config: dict
     estimator_config: dict
     source_path: str | None = None
+    lagrangian: "LagrangianSystem | None" = None
+    initial_state: np.ndarray | None = None
+
+    def make_plant(self, *, x0=None):
+        """The plant stepper of this scenario (interface of ``DiscretePlant``).
+
+        Linear models and ``simulation.plant: linear``: ``DiscretePlant(self.discrete)``.
+        Lagrangian models with ``simulation.plant: nonlinear``: a :class:`DeviationPlant`
+        around a :class:`~structctl_ros.core.nonlinear.NonlinearPlant` at ``dt_s`` (method
+        ``simulation.integrator``), so that both plants take the design's deviations
+        ``du = u - u0`` and return ``y - y0``. ``reset()`` without ``x0`` returns to ``x0``
+        (default: :attr:`initial_state`).
+        """
+        from .simulate import DiscretePlant
+
+        x_init = self.initial_state if x0 is None else np.asarray(x0, dtype=np.float64)
+        sys = self.lagrangian
+        if sys is None or self.config["simulation"]["plant"] == "linear":
+            if x_init is None:
+                return DiscretePlant(self.discrete)
+            return _InitialStatePlant(self.discrete, x0=x_init)
+        from .nonlinear import NonlinearPlant
+
+        sim = self.config["simulation"]
+        inner = NonlinearPlant(sys.dynamics, dt_s=self.dt_s, method=sim["integrator"], outputs=sys.outputs,
+                               x0=sys.x_eq + (0.0 if x_init is None else x_init), substeps=sim["substeps"])
+        return DeviationPlant(inner, x_eq=sys.x_eq, u0=sys.u0, w0=sys.w0, y0=sys.y0, x0=x_init)
 
     @property
     def t_s(self) -> np.ndarray:
@@ -173,20 +207,27 @@ def apply_damping(model, d: Mapping):
         return damping.modal_damping(model, ratios, basis=basis)
 
 
-def _io(model, cfg: Mapping):
+def _actuators(model, cfg: Mapping) -> tuple:
     from . import io
 
-    actuators, sensors = [], []
+    actuators = []
     for i, a in enumerate(cfg["actuators"]):
         with _field(index("actuators", i)):
             actuators.append(io.actuator_at_dof(model, a["name"], a["dof"]) if a["dof"] is not None
                              else io.actuator_at_point(model, a["name"], a["x_m"]))
+    return tuple(actuators)
+
+
+def _sensors(model, cfg: Mapping) -> tuple:
+    from . import io
+
+    sensors = []
     for i, s in enumerate(cfg["sensors"]):
         with _field(index("sensors", i)):
             sensors.append(io.sensor_at_dof(model, s["name"], s["dof"], s["kind"], absolute=s["absolute"])
                            if s["dof"] is not None else
                            io.sensor_at_point(model, s["name"], s["x_m"], s["kind"], absolute=s["absolute"]))
-    return tuple(actuators), tuple(sensors)
+    return tuple(sensors)
 
 
 def _disturbance_inputs(model, entries):
@@ -277,14 +318,24 @@ def build(cfg: Mapping, *, source_path=None) -> Scenario:
     """Build a :class:`Scenario` from a config dict (validated again here, idempotently)."""
     from . import discretize, modal, statespace
 
-    cfg = validate_config(cfg)
+    base_dir = Path(source_path).resolve().parent if source_path is not None else None
+    cfg = validate_config(cfg, base_dir=base_dir)
     sim = cfg["simulation"]
     dt_s = 1.0 / sim["rate_hz"]
     n_steps = int(round(sim["duration_s"] * sim["rate_hz"]))
     seed = sim["seed"]
-    structure = apply_damping(build_structure(cfg["structure"]), cfg["damping"])
-    actuators, sensors = _io(structure, cfg)
-    ground, forces, ordered = _disturbance_inputs(structure, cfg["disturbance"])
+    lagrangian = None
+    if cfg["structure"]["type"] == "lagrangian":
+        lagrangian = lagrangian_system(cfg)
+        structure, actuators, forces = lagrangian.structure, lagrangian.actuators, lagrangian.disturbances
+        sensors = _sensors(structure, cfg)
+        ground = []
+        ordered = [(i, d) for i, d in enumerate(cfg["disturbance"])]
+        lagrangian = lagrangian.with_sensors(sensors)
+    else:
+        structure = apply_damping(build_structure(cfg["structure"]), cfg["damping"])
+        actuators, sensors = _actuators(structure, cfg), _sensors(structure, cfg)
+        ground, forces, ordered = _disturbance_inputs(structure, cfg["disturbance"])
     with _field("model"):
         if cfg["model"]["coordinates"] == "modal":
             basis = modal.modal_analysis(structure, n_modes=cfg["model"]["n_modes"])
@@ -294,12 +345,19 @@ def build(cfg: Mapping, *, source_path=None) -> Scenario:
             ss = statespace.physical_state_space(structure, actuators, sensors, ground=ground,
                                                  disturbances=forces)
         dss = discretize.discretize_zoh(ss, dt_s)
-    base_dir = Path(source_path).resolve().parent if source_path is not None else None
     w = disturbance_signals(ordered, dt_s=dt_s, n_steps=n_steps, seed=seed, base_dir=base_dir)
     std = np.array([s["noise_std"] for s in cfg["sensors"]], dtype=float)
     v = np.random.default_rng(seed).standard_normal((n_steps, std.size)) * std
-    sat = np.array([np.inf if a["limit_n"] is None else a["limit_n"] for a in cfg["actuators"]], dtype=float)
-    for arr in (w, v, std, sat):
+    if lagrangian is None:
+        sat = np.array([np.inf if a["limit_n"] is None else a["limit_n"] for a in cfg["actuators"]], dtype=float)
+        x_init = _initial_state(sim, structure.n_dof, None)
+    else:
+        # the model's own disturbances (columns first, zero signal) precede the config's forces
+        w = np.hstack((np.zeros((n_steps, len(lagrangian.model_disturbances))), w))
+        limits = cfg["structure"]["input_limits_n"]
+        sat = np.array([limits.get(a.name, np.inf) for a in actuators], dtype=float)
+        x_init = _initial_state(sim, structure.n_dof, lagrangian.q0)
+    for arr in (w, v, std, sat) + (() if x_init is None else (x_init,)):
         arr.setflags(write=False)
     return Scenario(
         name=cfg["name"], config=cfg, config_sha256=config_sha256(cfg), structure=structure,
@@ -307,7 +365,209 @@ def build(cfg: Mapping, *, source_path=None) -> Scenario:
         disturbance=w, sensor_noise=v, sensor_noise_std=std, saturation_n=sat, seed=seed,
         controller_config=dict(cfg["controller"]), estimator_config=dict(cfg["estimator"]),
         source_path=None if source_path is None else str(source_path),
+        lagrangian=lagrangian, initial_state=x_init,
     )
+
+
+def _initial_state(sim: Mapping, n: int, q0) -> np.ndarray | None:
+    """``[q_init - q0; qdot_init]`` from ``simulation.initial_q`` / ``initial_qdot`` (None if neither)."""
+    q, qd = sim.get("initial_q"), sim.get("initial_qdot")
+    if q is None and qd is None:
+        return None
+    q = np.zeros(n) if q is None else np.asarray(q, dtype=float) - (0.0 if q0 is None else q0)
+    qd = np.zeros(n) if qd is None else np.asarray(qd, dtype=float)
+    return np.concatenate((q, qd))
+
+
+class _InitialStatePlant(DiscretePlant):
+    """A DiscretePlant whose ``reset()`` without ``x0`` returns to the configured initial state."""
+
+    def __init__(self, model, *, x0) -> None:
+        self._initial = np.array(x0, dtype=np.float64)
+        super().__init__(model, x0=self._initial)
+
+    def reset(self, x0=None) -> None:
+        super().reset(self._initial if x0 is None else x0)
+
+
+# --------------------------------------------------------------------------- lagrangian structures
+@dataclass(frozen=True, eq=False)
+class LagrangianSystem:
+    """A ``type: lagrangian`` structure: equations, nonlinear dynamics and linearization.
+
+    Force disturbances of the config (``disturbance[i].dof``) are added to the model as
+    generalized forces on that coordinate (after the model's own ``disturbances``), so the
+    nonlinear plant and the linearization take the same ``w``.
+
+    Attributes
+    ----------
+    model : LagrangianModel (with the config's force disturbances)
+    eom : EquationsOfMotion
+    dynamics : NumericDynamics
+    linearization : Linearization about ``(q0, q' = 0, u0, w0)``
+    structure : StructuralModel ``(M, C, K)`` of the linearization
+    actuators : tuple of Actuator, one per model input (influence ``-dR/du``)
+    disturbances : tuple of Actuator, one per disturbance column (influence ``-dR/dw``)
+    model_disturbances : tuple of str, the model's own disturbances (zero signal)
+    q0, u0, w0, x_eq : the operating point (``x_eq = [q0; 0]``)
+    outputs : tuple of str, sensor selection for ``NonlinearPlant`` (``q`` or ``q_dot``)
+    y0 : (p,) sensor readings at the equilibrium
+    """
+
+    model: object
+    eom: object
+    dynamics: object
+    linearization: object
+    structure: object
+    actuators: tuple
+    disturbances: tuple
+    model_disturbances: tuple
+    q0: np.ndarray
+    u0: np.ndarray
+    w0: np.ndarray
+    x_eq: np.ndarray
+    outputs: tuple = ()
+    y0: np.ndarray = None
+
+    def with_sensors(self, sensors) -> "LagrangianSystem":
+        """Copy with ``outputs`` / ``y0`` of ``sensors`` (unit displacement or velocity rows)."""
+        import dataclasses
+
+        coords = self.model.coordinates
+        names, y0 = [], []
+        for sen in sensors:
+            j = int(np.argmax(np.abs(sen.output)))
+            names.append(coords[j] if sen.kind == "displacement" else f"{coords[j]}_dot")
+            y0.append(float(sen.output @ self.q0) if sen.kind == "displacement" else 0.0)
+        return dataclasses.replace(self, outputs=tuple(names), y0=_readonly_array(y0))
+
+
+def _readonly_array(values) -> np.ndarray:
+    out = np.array(values, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
+#: derived systems by config content (deriving the equations takes about a second)
+_SYSTEMS: dict[str, LagrangianSystem] = {}
+
+
+def lagrangian_system(cfg: Mapping) -> LagrangianSystem:
+    """The :class:`LagrangianSystem` of a validated config with a lagrangian structure (cached)."""
+    key = config_sha256({"structure": cfg["structure"], "disturbance": cfg["disturbance"]})
+    if key not in _SYSTEMS:
+        if len(_SYSTEMS) > 16:
+            _SYSTEMS.clear()
+        _SYSTEMS[key] = _derive_system(cfg["structure"], cfg["disturbance"])
+    return _SYSTEMS[key]
+
+
+def _with_forces(model, entries):
+    """``model`` plus one disturbance symbol per force entry, added to ``Q`` of its coordinate."""
+    import dataclasses
+    from types import MappingProxyType
+
+    import sympy
+
+    if not entries:
+        return model
+    symbols, forces, extra = dict(model.symbols), list(model.generalized_forces), []
+    for d in entries:
+        name = d["name"]
+        while name in symbols:
+            name += "_"
+        symbols[name] = sympy.Symbol(name, real=True)
+        forces[d["dof"]] = forces[d["dof"]] + symbols[name]
+        extra.append(name)
+    return dataclasses.replace(model, disturbances=model.disturbances + tuple(extra),
+                               generalized_forces=tuple(forces), symbols=MappingProxyType(symbols))
+
+
+def _derive_system(s: Mapping, entries) -> LagrangianSystem:
+    from . import io
+    from .config import lagrangian_model_keys
+    from .lagrange import derive_equations, find_equilibria, lagrangian_from_dict, linearize
+
+    with _field("structure"):
+        base = lagrangian_from_dict(lagrangian_model_keys(s), field_prefix="structure.")
+        model = _with_forces(base, entries)
+        eom = derive_equations(model)
+        dyn = eom.numeric()
+    n, m, nw = model.n_dof, len(model.inputs), len(model.disturbances)
+    about = s["linearize_about"]
+    u0 = np.zeros(m) if about["u"] is None else np.asarray(about["u"], dtype=float)
+    w0 = np.zeros(nw)
+    with _field("structure.linearize_about"):
+        if about["q"] is not None:
+            q0 = np.asarray(about["q"], dtype=float)
+        else:
+            stable = [e.q for e in find_equilibria(eom, u0=u0) if e.stable]
+            q0 = min(stable, key=lambda q: float(np.linalg.norm(q))) if stable else np.zeros(n)
+        lin = linearize(eom, q0, u0=u0, w0=w0)
+        structure = lin.to_structural_model()
+    actuators = tuple(io.Actuator(name, lin.input_matrix[:, j]) for j, name in enumerate(model.inputs))
+    names = base.disturbances + tuple(d["name"] for d in entries)
+    dists = tuple(io.Actuator(name, lin.disturbance_matrix[:, j]) for j, name in enumerate(names))
+    return LagrangianSystem(
+        model=model, eom=eom, dynamics=dyn, linearization=lin, structure=structure, actuators=actuators,
+        disturbances=dists, model_disturbances=base.disturbances, q0=_readonly_array(q0),
+        u0=_readonly_array(u0), w0=_readonly_array(w0), x_eq=_readonly_array(np.concatenate((q0, np.zeros(n)))))
+
+
+class DeviationPlant:
+    """A plant in absolute coordinates seen in deviations from an operating point.
+
+    ``output(du_held, dw) = inner.output(u0 + du_held, w0 + dw) - y0``,
+    ``step(du, dw) = inner.step(u0 + du, w0 + dw)``, ``state = inner.state - x_eq``: the
+    linear design (made on the linearization) acts on deviations, the nonlinear plant on
+    absolute values. ``reset()`` without ``x0`` returns to the deviation ``x0`` given here.
+    """
+
+    def __init__(self, inner, *, x_eq, u0, w0, y0, x0=None) -> None:
+        self.inner = inner
+        self._x_eq, self._u0, self._w0, self._y0 = (np.array(a, dtype=np.float64) for a in (x_eq, u0, w0, y0))
+        self._x0 = None if x0 is None else np.array(x0, dtype=np.float64)
+        self._u, self._w = np.zeros_like(self._u0), np.zeros_like(self._w0)
+        self._dx = np.zeros_like(self._x_eq)
+        self._dx_view = self._dx.view()
+        self._dx_view.flags.writeable = False
+        self.reset()
+
+    dt_s = property(lambda self: self.inner.dt_s)
+    k = property(lambda self: self.inner.k)
+    method = property(lambda self: self.inner.method)
+
+    @property
+    def state(self) -> np.ndarray:
+        """(ns,) ``x_k - x_eq`` (read-only)."""
+        np.subtract(self.inner.state, self._x_eq, out=self._dx)
+        return self._dx_view
+
+    def reset(self, x0=None) -> None:
+        """Deviation ``x_0`` (default: the one given at construction, else 0)."""
+        dx = self._x0 if x0 is None else np.asarray(x0, dtype=np.float64)
+        self.inner.reset(self._x_eq if dx is None else self._x_eq + dx)
+
+    def _shift(self, value, offset: np.ndarray, buf: np.ndarray, name: str) -> np.ndarray:
+        if value is None:
+            return offset
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != offset.shape:
+            raise SimulationError(f"plant {name}: expected shape {offset.shape}, got {arr.shape}")
+        return np.add(offset, arr, out=buf)
+
+    def output(self, u_held=None, w=None) -> np.ndarray:
+        """``y_k - y0`` (p,)."""
+        y = self.inner.output(self._shift(u_held, self._u0, self._u, "u_held"), self._shift(w, self._w0, self._w, "w"))
+        return y - self._y0
+
+    def step(self, u=None, w=None) -> None:
+        """Advance one sample with ``u0 + u``, ``w0 + w`` held."""
+        self.inner.step(self._shift(u, self._u0, self._u, "u"), self._shift(w, self._w0, self._w, "w"))
+
+    def energy(self) -> float:
+        """``T + V`` of the absolute state (J)."""
+        return self.inner.energy()
 
 
 # --------------------------------------------------------------------------- design inputs
