@@ -1,9 +1,14 @@
-"""``structctl model CONFIG [--modes N] [--json]``: modal summary of a scenario.
+"""``structctl model CONFIG [--modes N] [--json] [--latex]``: modal summary of a scenario.
 
 Prints natural frequencies (rad/s and Hz), modal damping ratios and the per-mode
 controllability / observability measures of the configured actuators / sensors
 (:func:`structctl_ros.core.analysis.modal_controllability` /
 :func:`~structctl_ros.core.analysis.modal_observability`, normalized to the largest).
+
+For a Lagrangian model (a bare model file such as ``config/pendulum.yaml``, or a scenario
+with ``structure.type: lagrangian``) it first prints the derived equations of motion
+(``--latex``: as LaTeX), the equilibria with their stability and the linearized
+frequencies; ``--json`` adds ``equations`` (``"lhs = rhs"`` strings) and ``equilibria``.
 """
 from __future__ import annotations
 
@@ -25,7 +30,65 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--modes", type=int, default=None, metavar="N",
                    help="number of modes to report (default: all, at most 50 for large models)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--latex", action="store_true", help="Lagrangian models: equations as LaTeX")
     return p
+
+
+def _frequencies(eigenvalues) -> list[float]:
+    """Undamped frequencies ``|lambda|`` (rad/s) of the oscillatory eigenvalue pairs, ascending."""
+    lam = np.asarray(eigenvalues)
+    return sorted(float(abs(v)) for v in lam if v.imag > 0)
+
+
+def lagrangian_summary(eom, *, u0=None, q0=None, latex: bool = False) -> dict:
+    """Equations, equilibria and linearized frequencies of ``eom`` as a JSON-ready dict.
+
+    Keys: ``model``, ``coordinates``, ``equations`` (``"lhs = rhs"``, parameters symbolic),
+    ``equations_text`` (:func:`format_equations`, LaTeX if ``latex``), ``equilibria`` (list of
+    ``q``, ``stability``, ``frequencies_rad_s``, ``eigenvalues`` as ``[re, im]``,
+    ``stiffness_eigenvalues``), ``linearized_about`` (``q0``, default the stable equilibrium
+    nearest 0, else 0) and its ``frequencies_rad_s``.
+    """
+    import sympy
+
+    from ..core.lagrange import classify_equilibrium, find_equilibria
+    from .model_equations import format_equations
+
+    eqs = find_equilibria(eom, u0=u0)
+    if q0 is None:
+        stable = [e.q for e in eqs if e.stable]
+        q0 = min(stable, key=lambda q: float(np.linalg.norm(q))) if stable else np.zeros(eom.model.n_dof)
+    about = classify_equilibrium(eom, q0, u0=u0)
+    return {
+        "model": eom.model.name,
+        "coordinates": list(eom.model.coordinates),
+        "equations": [f"{sympy.sstr(a)} = {sympy.sstr(b)}" for a, b in zip(eom.lhs, eom.rhs)],
+        "equations_text": format_equations(eom, latex=latex),
+        "equilibria": [{"q": e.q.tolist(), "stability": e.stability, "frequencies_rad_s": _frequencies(e.eigenvalues),
+                        "eigenvalues": [[float(v.real), float(v.imag)] for v in e.eigenvalues],
+                        "stiffness_eigenvalues": e.stiffness_eigenvalues.tolist()} for e in eqs],
+        "linearized_about": np.asarray(about.q, dtype=float).tolist(),
+        "stability": about.stability,
+        "frequencies_rad_s": _frequencies(about.eigenvalues),
+    }
+
+
+def _lagrangian_text(summary: dict) -> str:
+    lines = [summary["equations_text"].rstrip("\n"), "equilibria (q' = 0):"]
+    for e in summary["equilibria"]:
+        freqs = ", ".join(f"{w:.6g}" for w in e["frequencies_rad_s"]) or "-"
+        lines.append(f"  q = {[round(v, 6) for v in e['q']]}: {e['stability']}; linearized omega [rad/s]: {freqs}")
+    return "\n".join(lines)
+
+
+def _bare_model(path) -> bool:
+    """True if ``path`` is a Lagrangian model file (no ``structure`` section)."""
+    from pathlib import Path
+
+    from ..core.config import _read_yaml
+
+    raw = _read_yaml(Path(path), "<file>")
+    return isinstance(raw, dict) and "structure" not in raw and (raw.get("type") == "lagrangian" or "kinetic" in raw)
 
 
 def model_summary(scenario, *, n_modes: int | None = None) -> dict:
@@ -81,6 +144,20 @@ def run(args) -> int:
     """Run ``structctl model``; ConfigError/StructCtlError propagate to the dispatcher (exit 2)."""
     from ..core.config import load_scenario
 
-    summary = model_summary(load_scenario(args.config), n_modes=args.modes)
-    print(json.dumps(summary, indent=2) if args.json else _table(summary))
+    latex = bool(getattr(args, "latex", False))
+    if _bare_model(args.config):
+        from ..core.lagrange import derive_equations, load_lagrangian
+
+        summary = lagrangian_summary(derive_equations(load_lagrangian(args.config)), latex=latex)
+        print(json.dumps(summary, indent=2) if args.json else _lagrangian_text(summary))
+        return 0
+    scenario = load_scenario(args.config)
+    summary = model_summary(scenario, n_modes=args.modes)
+    text = _table(summary)
+    sys = scenario.lagrangian
+    if sys is not None:
+        lag = lagrangian_summary(sys.eom, u0=sys.u0, q0=sys.q0, latex=latex)
+        summary = {**summary, **{k: v for k, v in lag.items() if k != "frequencies_rad_s"}}
+        text = _lagrangian_text(lag) + f"\nlinearized about q0 = {lag['linearized_about']}:\n" + text
+    print(json.dumps(summary, indent=2) if args.json else text)
     return 0
