@@ -56,7 +56,7 @@ from structctl_ros.core.errors import ConfigError
 from structctl_ros.core.supervision import (PLANT_DONE, Fault, SignalCheck, SupervisorStateMachine, Watchdog,
                                             WatchdogConfig, next_step, recorder_target)
 
-from .common import (JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, latched_qos,
+from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, latched_qos,
                      load_design_param, load_scenario_param, main as node_main, sensor_qos, stamp_to_ns,
                      _kv)
 
@@ -212,6 +212,14 @@ class SupervisorNode(StructNode):
         for key in sorted(subscribed):
             topic = str(self.p("truth_topic" if key == "truth" else f"{key}_topic"))
             self.make_subscription(JointState, topic, lambda msg, key=key: self._on_data(key, msg), qos)
+        names = {"sensors": [x.name for x in sc.sensors], "command": [a.name for a in sc.actuators],
+                 "applied": [a.name for a in sc.actuators], "truth": list(sc.discrete.state_names),
+                 "estimate": list(self.design.state_names)
+                 or [f"x{i}" for i in range(self.design.n_design_states)]}
+        self.decoders = {key: ChannelDecoder(names[key], field=TOPIC_FIELDS[key], counter=self.drops)
+                         for key in subscribed}
+        self.future_margin_ns = int(round(max(1.0, 100 * sc.dt_s) * NS_PER_S))
+        self.diag_counts = {"diagnostics_ignored": 0, "diagnostics_bad_level": 0}
         self.zero_encoder = JointStateEncoder([a.name for a in sc.actuators], field="effort")
         self.zero_u = np.zeros(len(sc.actuators))
         self.pub_command = self.make_publisher(JointState, str(self.p("command_topic")))
@@ -302,10 +310,14 @@ class SupervisorNode(StructNode):
         t = _now()
         for status in msg.status:
             node = self.by_fqn.get(status.name)
-            if node is None:
+            if node is None or node == self.recorder:
+                self.diag_counts["diagnostics_ignored"] += 1
+                continue
+            level = status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
+            if level not in (0, 1, 2, 3):
+                self.diag_counts["diagnostics_bad_level"] += 1
                 continue
             self.node_status[node] = (t, status)
-            level = status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
             self._handle(self.watchdog.update_heartbeat(t, node, level=level, message=status.message))
 
     def _on_recorder_stats(self, msg: String) -> None:
@@ -321,12 +333,27 @@ class SupervisorNode(StructNode):
         self._handle(self.watchdog.update_heartbeat(_now(), self.recorder, level=level,
                                                     message=f"write_errors {errors}"))
 
+    def _decode(self, key: str, msg: JointState) -> np.ndarray | None:
+        """Validated values of ``msg`` (drops counted per reason, like every node); a
+        non-finite message is dropped too, but raises the ``non_finite`` fault first."""
+        before = self.drops.counts["non_finite"]
+        limit = None if key == "sensors" else self._last_sensor_stamp + self.future_margin_ns
+        decoded = self.decoders[key].decode(msg, now_ns=limit if self._last_sensor_stamp >= 0 else None)
+        if decoded is None:
+            if self.drops.counts["non_finite"] > before:
+                self._handle(self.watchdog.update_topic(_now(), key, np.array(getattr(msg, TOPIC_FIELDS[key]))))
+            return None
+        return decoded[1]
+
     def _on_data(self, key: str, msg: JointState) -> None:
         if self.sm is None:
             return
         stamp = stamp_to_ns(msg.header.stamp)
         if key == "command" and stamp <= self._last_zero_stamp:
             return  # our own zero command (or older)
+        values = self._decode(key, msg)
+        if values is None:
+            return
         if key == "sensors":
             self._last_sensor_stamp = stamp
             if self.sm.publishes_zero and stamp > self._last_zero_stamp:
@@ -334,7 +361,6 @@ class SupervisorNode(StructNode):
                 self.pub_command.publish(self.zero_encoder.encode(stamp, self.zero_u))
             if key not in self.wd_config.topics and key not in self.wd_config.checks:
                 return
-        values = np.array(getattr(msg, TOPIC_FIELDS[key]), dtype=np.float64)
         self._handle(self.watchdog.update_topic(_now(), key, values))
 
     def _on_done(self, msg: Bool) -> None:
@@ -396,6 +422,9 @@ class SupervisorNode(StructNode):
             self.watchdog.expect(n, targets.get(n) if state in ("running", "safe_mode") else None)
         if self.recorder:
             self.watchdog.expect(self.recorder, "active" if state in ("running", "safe_mode") else None)
+        if state == "configuring":
+            for dec in self.decoders.values():
+                dec.reset()  # a new run (restarted plant) starts its stamps at 0 again
         if state == "armed":
             self.watchdog.reset(t, topics=self.wd_config.topics)
         if state == "safe_mode":
@@ -563,7 +592,7 @@ class SupervisorNode(StructNode):
         delays = [f.delay_s for f in self.faults if math.isfinite(f.delay_s)]
         out: dict[str, Any] = {
             "supervisor_state": self.sm.state, "state_reason": self.sm.reason,
-            "safe_mode_action": self.action,
+            "safe_mode_action": self.action, **self.diag_counts,
             "faults_active": len(self.watchdog.active), "faults_total": len(self.faults),
             "detection_delay_s_max": max(delays) if delays else float("nan"),
             "faults": json.dumps([{"kind": f.kind, "source": f.source, "detail": f.detail,

@@ -1,0 +1,439 @@
+"""Fault drills on the live node suite: shared by ``test/test_fault_injection.py`` and
+``structctl selftest``.
+
+A :class:`Drill` starts the suite exactly like ``structctl run`` (same params file, same
+process start, supervisor last with ``--autostart``) but on a *slowed* plant
+(``realtime_factor``) so that "N sample periods" means tens of milliseconds of wall time
+on a loaded 2-core machine, and with tight supervisor limits (``stale_after_periods``,
+``poll_period_s``). A :class:`Probe` (its own rclpy context, spun in a thread) records
+what the suite does: sensor / applied / command samples by stamp, the supervisor's
+aggregated ``/diagnostics`` (state, fault list) and every node's diagnostics.
+
+Injections are real: ``SIGKILL`` / ``SIGSTOP`` / ``SIGCONT`` to a node's process group, a
+new process for a restart, a flood of hostile messages from the probe. Each drill
+function returns a plain dict of figures (detection delay in s and in sample periods,
+how long the plant took to apply the zero command, peak response, messages lost,
+recovery time); callers decide what to assert or print.
+
+Times: the supervisor stamps its faults with ``time.monotonic()`` (CLOCK_MONOTONIC, the
+same clock in every process of the machine), so ``fault.t_s - t_injected`` is the
+detection delay.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from structctl_ros.core.errors import SimulationError
+
+NS = 1_000_000_000
+WAIT_S = 90.0   # upper bound of every wait (a hang guard, never a pass/fail threshold)
+
+
+# ------------------------------------------------------------------------------ probe
+class Probe:
+    """Test-side ROS node recording the suite (thread-spun; read its lists at any time)."""
+
+    def __init__(self, domain_id: int, dt_s: float) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        self.dt_s = dt_s
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=int(domain_id))
+        self.node = rclpy.create_node("structctl_drill_probe", context=self.context)
+        rel = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
+        self.samples: dict[str, list[tuple[float, int, tuple[float, ...]]]] = {
+            "sensors": [], "applied": [], "command": [], "estimate": []}
+        for topic, fld in (("sensors", "position"), ("applied", "effort"), ("command", "effort"),
+                           ("estimate", "position")):
+            self.node.create_subscription(JointState, f"/{topic}", lambda m, t=topic, f=fld: self._on_js(t, f, m),
+                                          rel)
+        self.supervisor: dict[str, str] = {}
+        self.states: list[tuple[float, str]] = []
+        self.faults: dict[tuple, dict] = {}
+        self.node_diag: dict[str, tuple[float, dict[str, str], int]] = {}
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag,
+                                      QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self._pubs: dict[str, Any] = {}
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._lock = threading.Lock()
+        self._stop = False
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop and self.context.ok():
+            try:
+                with self._lock:
+                    self.executor.spin_once(timeout_sec=0.02)
+            except Exception:  # noqa: BLE001 - shutting down
+                return
+
+    def _on_js(self, topic: str, fld: str, msg) -> None:
+        stamp = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+        self.samples[topic].append((time.monotonic(), stamp, tuple(getattr(msg, fld))))
+
+    def _on_diag(self, msg) -> None:
+        t = time.monotonic()
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+            name = st.name.lstrip("/")
+            self.node_diag[name] = (t, values, level)
+            if name == "supervisor":
+                self.supervisor = values
+                state = values.get("supervisor_state")
+                if state and (not self.states or self.states[-1][1] != state):
+                    self.states.append((t, state))
+                try:
+                    for f in json.loads(values.get("faults", "[]")):
+                        self.faults[(f["kind"], f["source"], f["t_s"])] = f
+                except (ValueError, KeyError, TypeError):
+                    pass
+
+    # ---- queries -----------------------------------------------------------------------
+    def k(self, stamp_ns: int) -> int:
+        return int(round(stamp_ns / (self.dt_s * NS)))
+
+    def last_k(self, topic: str = "sensors") -> int:
+        s = self.samples[topic]
+        return self.k(s[-1][1]) if s else -1
+
+    def state(self) -> str | None:
+        return self.supervisor.get("supervisor_state")
+
+    def diag(self, node: str) -> dict[str, str]:
+        entry = self.node_diag.get(node)
+        return {} if entry is None else entry[1]
+
+    def wait(self, cond: Callable[[], Any], what: str, timeout_s: float = WAIT_S) -> Any:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            value = cond()
+            if value:
+                return value
+            time.sleep(0.01)
+        raise SimulationError(f"drill: timed out after {timeout_s:g} s waiting for {what}")
+
+    def faults_since(self, t0: float, sources: tuple[str, ...] = ()) -> list[dict]:
+        out = [f for f in self.faults.values() if f["t_s"] >= t0 and (not sources or f["source"] in sources)]
+        return sorted(out, key=lambda f: f["t_s"])
+
+    # ---- publishing --------------------------------------------------------------------
+    def publisher(self, msg_type, topic: str):
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        if topic not in self._pubs:
+            with self._lock:
+                self._pubs[topic] = self.node.create_publisher(
+                    msg_type, topic, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        return self._pubs[topic]
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop = True
+        self._thread.join(timeout=5)
+        try:
+            self.executor.shutdown()
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
+
+
+# ------------------------------------------------------------------------------ suite
+@dataclass
+class Drill:
+    """The node suite on a slowed plant, supervised with tight limits.
+
+    ``wall_period_s``: wall time of one sample period (``realtime_factor = dt /
+    wall_period_s``). ``stale_after_periods`` / ``command_timeout_periods``: supervisor and
+    plant limits in sample periods.
+    """
+
+    config: Path
+    run_dir: Path
+    wall_period_s: float = 0.05
+    stale_after_periods: float = 3.0
+    command_timeout_periods: int = 5
+    bag_dir: Path | None = None
+    recorder_chunk_bytes: int = 16 * 1024
+    domain_id: int | None = None
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def start(self) -> "Drill":
+        from structctl_ros.commands.run import (NODES, RECORDER, SUPERVISOR, design_for_scenario,
+                                                node_environment, start_node, supervisor_params,
+                                                write_params)
+        from structctl_ros.core.config import load_scenario
+        from structctl_ros.core.control.design import save_design
+
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.scenario = sc = load_scenario(self.config)
+        self.dt_s = sc.dt_s
+        design = design_for_scenario(sc)
+        design_path = save_design(design, self.run_dir / "design.json")
+        self.nodes = list(NODES)
+        sup = supervisor_params(sc.dt_s, stale_after_periods=self.stale_after_periods)
+        sup |= {"poll_period_s": self.wall_period_s / 2, "heartbeat_timeout_s": 3.0}
+        extra = {"plant_sim": {"realtime_factor": sc.dt_s / self.wall_period_s,
+                               "command_timeout_periods": int(self.command_timeout_periods)}}
+        if self.bag_dir is not None:
+            extra[RECORDER] = {"chunk_size_bytes": int(self.recorder_chunk_bytes)}
+        self.params = write_params(self.run_dir / "params.yaml", config=Path(self.config).resolve(),
+                                   design=design_path.resolve(), run_dir=self.run_dir.resolve(),
+                                   law=design.default_law, lockstep=False,
+                                   duration_s=sc.n_steps * sc.dt_s, nodes=self.nodes,
+                                   bag_dir=str(self.bag_dir) if self.bag_dir else None,
+                                   supervisor=sup, extra=extra)
+        self.env = node_environment(self.domain_id)
+        self.probe = Probe(int(self.env["ROS_DOMAIN_ID"]), sc.dt_s)
+        self._start_node = lambda node, autostart=False, tag="": start_node(
+            node, self.params, self.run_dir, self.env, autostart=autostart, log_name=node + tag)
+        order = ([RECORDER] if self.bag_dir else []) + self.nodes + [SUPERVISOR]
+        for node in order:
+            self.procs[node] = self._start_node(node, autostart=node == SUPERVISOR)
+        return self
+
+    # ---- process control ---------------------------------------------------------------
+    def signal(self, node: str, sig: int) -> float:
+        """Send ``sig`` to ``node``'s process group; returns the monotonic time of sending."""
+        t = time.monotonic()
+        os.killpg(self.procs[node].pid, sig)
+        if sig == signal.SIGKILL:
+            self.procs[node].wait(timeout=30)
+        return t
+
+    def restart(self, node: str, tag: str) -> float:
+        """Start a new, unconfigured process of ``node`` (the supervisor must bring it up)."""
+        self.procs[node + "_old" + tag] = self.procs[node]
+        self.procs[node] = self._start_node(node, tag=tag)
+        return time.monotonic()
+
+    def alive(self, node: str) -> bool:
+        return self.procs[node].poll() is None
+
+    def close(self) -> dict[str, int | None]:
+        from structctl_ros.commands.run import stop_processes
+
+        try:
+            self.probe.close()
+        finally:
+            return stop_processes(self.procs, grace_s=5.0)
+
+    # ---- waits -------------------------------------------------------------------------
+    def wait_running(self, *, min_k: int = 0, timeout_s: float = WAIT_S) -> float:
+        """Until the supervisor reports ``running`` and the plant passed sample ``min_k``."""
+        self.probe.wait(lambda: self.probe.state() == "running" and self.probe.last_k() >= min_k,
+                        f"supervisor running and sample {min_k}", timeout_s)
+        return time.monotonic()
+
+    def wait_periods(self, n: int) -> None:
+        """Until the plant published ``n`` more samples (never a fixed sleep)."""
+        k0 = self.probe.last_k()
+        self.probe.wait(lambda: self.probe.last_k() >= k0 + n, f"{n} more samples")
+
+    def log_tail(self, n: int = 2000) -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-n:]}"
+                         for p in sorted(self.run_dir.glob("*.log")))
+
+
+# ------------------------------------------------------------------------------ figures
+def _nonzero(u: tuple[float, ...]) -> bool:
+    return any(v != 0.0 for v in u)
+
+
+def detection(probe: Probe, t0: float, sources: tuple[str, ...], dt_s: float, wall_period_s: float,
+              *, timeout_s: float = 30.0) -> dict:
+    """First supervisor fault from ``sources`` detected after ``t0``."""
+    try:
+        f = probe.wait(lambda: (probe.faults_since(t0, sources) or [None])[0], f"a fault of {sources}",
+                       timeout_s)
+    except SimulationError:
+        return {"detected": False, "fault": None, "detection_s": None, "detection_periods": None}
+    delay = f["t_s"] - t0
+    return {"detected": True, "fault": f"{f['kind']}({f['source']}): {f['detail']}",
+            "detection_s": delay, "detection_periods": delay / wall_period_s}
+
+
+def safe_command(probe: Probe, k_last_cmd: int, *, timeout_s: float = 30.0) -> dict:
+    """First sample after ``k_last_cmd`` whose applied force is exactly zero (the plant's
+    applied message of stamp k carries u_{k-1}). ``safe_after_periods`` counts from the
+    last sample the controller answered."""
+    def first_zero():
+        for _, stamp, u in list(probe.samples["applied"]):
+            j = probe.k(stamp) - 1
+            if j > k_last_cmd and not _nonzero(u):
+                return j
+        return None
+    try:
+        j = probe.wait(lambda: (lambda v: v is not None and v + 1)(first_zero()), "zero applied force",
+                       timeout_s) - 1
+    except SimulationError:
+        return {"safe_applied": False, "safe_after_periods": None}
+    return {"safe_applied": True, "safe_after_periods": j - k_last_cmd}
+
+
+def last_answered(probe: Probe) -> int:
+    """Last sample answered by a non-zero (controller) command."""
+    for _, stamp, u in reversed(list(probe.samples["command"])):
+        if _nonzero(u):
+            return probe.k(stamp)
+    return -1
+
+
+def response(probe: Probe, scenario, k_from: int = 0) -> dict:
+    """Peak |displacement sensor| seen from ``k_from`` on, against the uncontrolled peak of
+    the same samples (zero force = the uncontrolled structure: passive, bounded)."""
+    from structctl_ros.core.closed_loop import simulate_closed_loop
+
+    rows = [i for i, s in enumerate(scenario.sensors) if s.kind == "displacement"]
+    ys = [(probe.k(st), y) for _, st, y in list(probe.samples["sensors"]) if probe.k(st) >= k_from]
+    if not ys or not rows:
+        return {"peak_m": None, "peak_uncontrolled_m": None, "bounded": False}
+    k_max = max(k for k, _ in ys)
+    y = np.array([[v[i] for i in rows] for _, v in ys])
+    unc = simulate_closed_loop(scenario, None, n_steps=min(scenario.n_steps, k_max + 1))
+    unc_peak = float(np.max(np.abs(unc.y[:, rows])))
+    peak = float(np.max(np.abs(y)))
+    return {"peak_m": peak, "peak_uncontrolled_m": unc_peak,
+            "bounded": bool(np.all(np.isfinite(y)) and peak <= 2.0 * unc_peak)}
+
+
+def commands_lost(probe: Probe, k_from: int, k_to: int) -> int:
+    """Samples in ``[k_from, k_to]`` the controller did not answer (no non-zero command)."""
+    answered = {probe.k(st) for _, st, u in list(probe.samples["command"]) if _nonzero(u)}
+    return sum(1 for k in range(k_from, k_to + 1) if k not in answered)
+
+
+def recovery(drill: Drill, t0: float, *, timeout_s: float = 60.0) -> dict:
+    """Supervisor back in ``running`` after ``t0``."""
+    p = drill.probe
+    try:
+        p.wait(lambda: any(t > t0 and s == "running" for t, s in p.states), "running again", timeout_s)
+    except SimulationError:
+        return {"recovered": False, "recovery_s": None, "state": p.state()}
+    t = next(t for t, s in p.states if t > t0 and s == "running")
+    return {"recovered": True, "recovery_s": t - t0, "state": p.state()}
+
+
+# ------------------------------------------------------------------------------ drills
+def drill_kill_restart(drill: Drill, node: str, tag: str = "2") -> dict:
+    """SIGKILL ``node`` mid-run, start a new process of it; the supervisor must detect the
+    loss, hold the structure safe and bring the new process up again."""
+    p = drill.probe
+    drill.wait_running(min_k=p.last_k() + 5)
+    t0 = drill.signal(node, signal.SIGKILL)
+    k0 = last_answered(p)
+    watched = {"controller": ("command", "controller"), "estimator": ("estimate", "estimator")}[node]
+    out = {"injected": f"SIGKILL {node}", "at_sample": k0}
+    out |= detection(p, t0, watched, drill.dt_s, drill.wall_period_s)
+    out |= safe_command(p, k0)
+    t1 = drill.restart(node, tag)
+    out |= recovery(drill, t1)
+    k1 = p.last_k()
+    drill.wait_periods(3)
+    out["commands_lost"] = commands_lost(p, k0 + 1, k1)
+    out |= response(p, drill.scenario)
+    out["restart_to_running_s"] = out.pop("recovery_s")
+    return out
+
+
+def drill_stall(drill: Drill, node: str, stall_periods: int = 20) -> dict:
+    """SIGSTOP ``node`` for ``stall_periods`` samples, then SIGCONT."""
+    p = drill.probe
+    drill.wait_running(min_k=p.last_k() + 5)
+    t0 = drill.signal(node, signal.SIGSTOP)
+    k0 = last_answered(p)
+    try:
+        drill.wait_periods(stall_periods)
+    finally:
+        t1 = drill.signal(node, signal.SIGCONT)
+    watched = {"controller": ("command", "controller"), "estimator": ("estimate", "estimator"),
+               "plant_sim": ("sensors", "plant_sim")}[node]
+    out = {"injected": f"SIGSTOP {node} for {stall_periods} periods, SIGCONT", "at_sample": k0}
+    out |= detection(p, t0, watched, drill.dt_s, drill.wall_period_s)
+    out |= safe_command(p, k0)
+    out |= recovery(drill, t1)
+    k1 = p.last_k()
+    drill.wait_periods(3)
+    out["commands_lost"] = commands_lost(p, k0 + 1, k1)
+    out |= response(p, drill.scenario)
+    out["cont_to_running_s"] = out.pop("recovery_s")
+    return out
+
+
+def drill_nan_flood(drill: Drill, n: int = 200, rate_factor: float = 10.0) -> dict:
+    """Publish ``n`` NaN commands at ``rate_factor`` x the sample rate (stamped like the
+    current sample): the plant drops and counts them and keeps stepping; the supervisor
+    detects ``non_finite`` (latched) and an operator ``arm`` re-arms."""
+    from sensor_msgs.msg import JointState
+
+    p = drill.probe
+    drill.wait_running(min_k=p.last_k() + 5)
+    pub = p.publisher(JointState, "/command")
+    names = [a.name for a in drill.scenario.actuators]
+    before = int(p.diag("plant_sim").get("dropped_non_finite", "0"))
+    k_start = p.last_k()
+    t0 = time.monotonic()
+    for i in range(n):
+        msg = JointState(name=names, effort=[math.nan] * len(names))
+        stamp = int(round(max(p.last_k(), 0) * drill.dt_s * NS))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, NS)
+        pub.publish(msg)
+        time.sleep(drill.wall_period_s / rate_factor)
+    out = {"injected": f"{n} NaN commands at {rate_factor:g}x the rate", "at_sample": k_start}
+    out |= detection(p, t0, ("command",), drill.dt_s, drill.wall_period_s)
+    try:
+        p.wait(lambda: int(p.diag("plant_sim").get("dropped_non_finite", "0")) - before >= n,
+               "the plant counting the NaN commands", 30.0)
+    except SimulationError:
+        pass
+    out["plant_dropped_non_finite"] = int(p.diag("plant_sim").get("dropped_non_finite", "0")) - before
+    drill.wait_periods(3)
+    out["plant_kept_stepping"] = p.last_k() > k_start
+    out["safe_applied"] = p.state() == "safe_mode" or out["plant_dropped_non_finite"] >= n
+    t1 = time.monotonic()
+    out["arm_reply"] = call_trigger(p, "/supervisor/arm")
+    out |= recovery(drill, t1)
+    out |= response(p, drill.scenario)
+    out["arm_to_running_s"] = out.pop("recovery_s")
+    return out
+
+
+def call_trigger(probe: Probe, service: str, timeout_s: float = 30.0) -> str:
+    from std_srvs.srv import Trigger
+
+    with probe._lock:
+        client = probe.node.create_client(Trigger, service)
+    try:
+        probe.wait(client.service_is_ready, f"service {service}", timeout_s)
+        future = client.call_async(Trigger.Request())
+        probe.wait(future.done, f"reply of {service}", timeout_s)
+        res = future.result()
+        return f"{'ok' if res.success else 'refused'}: {res.message}"
+    finally:
+        with probe._lock:
+            probe.node.destroy_client(client)
+
+
+def write_figures(path: Path, figures: dict) -> Path:
+    path = Path(path)
+    path.write_text(json.dumps(figures, indent=2, default=str))
+    return path
