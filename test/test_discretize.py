@@ -173,3 +173,22 @@ def test_plant_sampling_convention_and_reset(building):
         plant.step(np.zeros(3), w[0])
     with pytest.raises(ConfigError, match="x0"):
         plant.reset(np.zeros(2))
+
+
+def test_van_loan_survives_stiff_heavily_damped_modes():
+    """|lambda| dt ~ 1e4: the direct block exponential overflows; the doubling path must
+    still equal the closed form of a scalar stable mode, Qd = g^2 q (1 - e^{2 a dt}) / (-2 a)."""
+    dt = 1e-3
+    for a in (-1.0, -50.0, -1e4, -1e7):
+        qd = discretize_noise_van_loan(np.array([[a]]), np.array([[2.0]]), np.array([[3.0]]), dt)
+        exact = 4.0 * 3.0 * (1.0 - np.exp(2 * a * dt)) / (-2 * a)
+        assert np.isfinite(qd).all()
+        assert qd[0, 0] == pytest.approx(exact, rel=1e-10)
+    # a stiff 2x2 block mixed with a slow one, against the Lyapunov identity
+    # Qd = P - Phi P Phi^T with A P + P A^T + G Q G^T = 0 (A Hurwitz)
+    A = np.array([[0.0, 1.0], [-4e6, -2e4]])  # omega = 2000 rad/s, heavily damped
+    G = np.array([[0.0], [1.0]])
+    P = scipy.linalg.solve_continuous_lyapunov(A, -G @ G.T)
+    Phi = scipy.linalg.expm(A * dt)
+    qd = discretize_noise_van_loan(A, G, np.eye(1), dt)
+    np.testing.assert_allclose(qd, P - Phi @ P @ Phi.T, rtol=1e-7, atol=1e-14)

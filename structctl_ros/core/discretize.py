@@ -244,11 +244,25 @@ def discretize_noise_van_loan(A, G, Qc, dt_s: float) -> np.ndarray:
         raise ConfigError("Qc", f"expected shape ({g.shape[1]}, {g.shape[1]}) to match G, got {q.shape}",
                           source="argument")
     dt = _check_dt(dt_s)
+    # Van Loan's block exponential contains e^{-A dt}, which overflows for stiff, heavily
+    # damped modes (e.g. Rayleigh-damped high beam modes with |lambda| dt >> 700). Then
+    # evaluate it on a short step h = dt / 2^k (||A|| h <= VAN_LOAN_MAX_NORM) and double
+    # exactly: Qd(2h) = Qd(h) + Phi(h) Qd(h) Phi(h)^T, Phi(2h) = Phi(h)^2.
+    norm = float(np.linalg.norm(a, 1)) * dt
+    doublings = 0 if norm <= VAN_LOAN_MAX_NORM else int(np.ceil(np.log2(norm / VAN_LOAN_MAX_NORM)))
+    h = dt / 2.0**doublings
     big = np.zeros((2 * ns, 2 * ns))
     big[:ns, :ns] = -a
     big[:ns, ns:] = g @ q @ g.T
     big[ns:, ns:] = a.T
-    ex = scipy.linalg.expm(big * dt)
+    ex = scipy.linalg.expm(big * h)
     phi = ex[ns:, ns:].T
     qd = phi @ ex[:ns, ns:]
+    for _ in range(doublings):
+        qd = qd + phi @ qd @ phi.T
+        phi = phi @ phi
     return 0.5 * (qd + qd.T)
+
+
+#: Largest ||A||_1 * h for which Van Loan's block exponential is evaluated directly.
+VAN_LOAN_MAX_NORM = 8.0
