@@ -191,7 +191,8 @@ class Drill:
         design_path = save_design(design, self.run_dir / "design.json")
         self.nodes = list(NODES)
         sup = supervisor_params(sc.dt_s, stale_after_periods=self.stale_after_periods)
-        sup |= {"poll_period_s": self.wall_period_s / 2, "heartbeat_timeout_s": 3.0}
+        sup |= {"poll_period_s": self.wall_period_s / 2, "heartbeat_timeout_s": 3.0,
+                "realtime_factor": sc.dt_s / self.wall_period_s}
         extra = {"plant_sim": {"realtime_factor": sc.dt_s / self.wall_period_s,
                                "command_timeout_periods": int(self.command_timeout_periods)}}
         if self.bag_dir is not None:

@@ -88,6 +88,8 @@ class SupervisorNode(StructNode):
         ParamSpec("watch_topics", "", "comma-separated topics (sensors, estimate, command, applied, "
                   "truth) whose freshness is watched; empty = sensors, command (+ estimate if the "
                   "estimator is managed)"),
+        ParamSpec("realtime_factor", 1.0, "the plant's realtime_factor: one sample period lasts "
+                  "dt / realtime_factor of wall time (the unit of stale_after_periods)"),
         ParamSpec("stale_after_periods", 100.0, "a watched topic silent for this many sample periods is stale"),
         ParamSpec("displacement_limit_m", 0.0, "limit on |displacement| (0 = off)"),
         ParamSpec("displacement_source", "sensors", "sensors (displacement channels) | truth (all DOFs)"),
@@ -167,7 +169,8 @@ class SupervisorNode(StructNode):
             rows = [i for i, s in enumerate(sc.sensors) if s.kind == "displacement"]
             sel = np.eye(len(sc.sensors))[rows]
             checks["sensors"] = SignalCheck(quantity="displacement", limit=disp_limit, selection=sel)
-        self.wd_config = WatchdogConfig(period_s=sc.dt_s, stale_after_periods=self._positive("stale_after_periods"),
+        wall_period_s = sc.dt_s / self._positive("realtime_factor")
+        self.wd_config = WatchdogConfig(period_s=wall_period_s, stale_after_periods=self._positive("stale_after_periods"),
                                         topics=tuple(topics), checks=checks,
                                         nodes=tuple(nodes) + ((recorder,) if recorder else ()),
                                         heartbeat_timeout_s=self._positive("heartbeat_timeout_s"))
