@@ -175,6 +175,8 @@ class Drill:
     bag_dir: Path | None = None
     recorder_chunk_bytes: int = 16 * 1024
     domain_id: int | None = None
+    supervised: bool = True
+    design_kwargs: dict = field(default_factory=dict)
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     def start(self) -> "Drill":
@@ -187,7 +189,14 @@ class Drill:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.scenario = sc = load_scenario(self.config)
         self.dt_s = sc.dt_s
-        design = design_for_scenario(sc)
+        if self.design_kwargs:
+            from structctl_ros.core.control.design import design_from_model
+            from structctl_ros.core.scenario import design_arguments
+
+            plant, kwargs = design_arguments(sc)
+            design = design_from_model(plant, **(kwargs | self.design_kwargs))
+        else:
+            design = design_for_scenario(sc)
         design_path = save_design(design, self.run_dir / "design.json")
         self.nodes = list(NODES)
         sup = supervisor_params(sc.dt_s, stale_after_periods=self.stale_after_periods)
@@ -202,14 +211,14 @@ class Drill:
                                    law=design.default_law, lockstep=False,
                                    duration_s=sc.n_steps * sc.dt_s, nodes=self.nodes,
                                    bag_dir=str(self.bag_dir) if self.bag_dir else None,
-                                   supervisor=sup, extra=extra)
+                                   supervisor=sup if self.supervised else None, extra=extra)
         self.env = node_environment(self.domain_id)
         self.probe = Probe(int(self.env["ROS_DOMAIN_ID"]), sc.dt_s)
         self._start_node = lambda node, autostart=False, tag="": start_node(
             node, self.params, self.run_dir, self.env, autostart=autostart, log_name=node + tag)
-        order = ([RECORDER] if self.bag_dir else []) + self.nodes + [SUPERVISOR]
+        order = ([RECORDER] if self.bag_dir else []) + self.nodes + ([SUPERVISOR] if self.supervised else [])
         for node in order:
-            self.procs[node] = self._start_node(node, autostart=node == SUPERVISOR)
+            self.procs[node] = self._start_node(node, autostart=node == SUPERVISOR or not self.supervised)
         return self
 
     # ---- process control ---------------------------------------------------------------
@@ -335,6 +344,12 @@ def recovery(drill: Drill, t0: float, *, timeout_s: float = 60.0) -> dict:
 
 
 # ------------------------------------------------------------------------------ drills
+# faults that reveal a lost / stalled node: its own output, its lifecycle state, and what
+# stops downstream (no estimate -> no command: whichever the supervisor sees first)
+WATCHED = {"controller": ("command", "controller"), "estimator": ("estimate", "estimator", "command"),
+           "plant_sim": ("sensors", "plant_sim", "estimate", "command")}
+
+
 def drill_kill_restart(drill: Drill, node: str, tag: str = "2") -> dict:
     """SIGKILL ``node`` mid-run, start a new process of it; the supervisor must detect the
     loss, hold the structure safe and bring the new process up again."""
@@ -342,7 +357,7 @@ def drill_kill_restart(drill: Drill, node: str, tag: str = "2") -> dict:
     drill.wait_running(min_k=p.last_k() + 5)
     t0 = drill.signal(node, signal.SIGKILL)
     k0 = last_answered(p)
-    watched = {"controller": ("command", "controller"), "estimator": ("estimate", "estimator")}[node]
+    watched = WATCHED[node]
     out = {"injected": f"SIGKILL {node}", "at_sample": k0}
     out |= detection(p, t0, watched, drill.dt_s, drill.wall_period_s)
     out |= safe_command(p, k0)
@@ -366,8 +381,7 @@ def drill_stall(drill: Drill, node: str, stall_periods: int = 20) -> dict:
         drill.wait_periods(stall_periods)
     finally:
         t1 = drill.signal(node, signal.SIGCONT)
-    watched = {"controller": ("command", "controller"), "estimator": ("estimate", "estimator"),
-               "plant_sim": ("sensors", "plant_sim")}[node]
+    watched = WATCHED[node]
     out = {"injected": f"SIGSTOP {node} for {stall_periods} periods, SIGCONT", "at_sample": k0}
     out |= detection(p, t0, watched, drill.dt_s, drill.wall_period_s)
     out |= safe_command(p, k0)
