@@ -15,6 +15,7 @@ canonical form hashed into ``Scenario.config_sha256``); every problem raises
 from __future__ import annotations
 
 import copy
+import math
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -269,7 +270,22 @@ class _Design(Record):
             if key != "method" and key not in allowed:
                 expected = ", ".join(sorted(allowed)) if allowed else f"no keys for method {method!r}"
                 raise ConfigError(join(path, str(key)), f"unknown key; expected one of {expected}")
+        for key, item in value.items():
+            _check_finite_data(item, join(path, str(key)))
         return {"method": method, **{k: copy.deepcopy(v) for k, v in value.items() if k != "method"}}
+
+
+def _check_finite_data(value: Any, path: str) -> None:
+    """Values passed on unchecked must still be finite (NaN/inf break the config hash
+    and every design)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(path, f"expected a finite number, got {value!r}")
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _check_finite_data(v, join(path, str(k)))
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_finite_data(v, f"{path}[{i}]")
 
 
 #: the complete scenario schema
