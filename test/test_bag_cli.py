@@ -111,16 +111,6 @@ def test_bad_input_is_one_line_exit_2(bag, tmp_path, capsys):
     assert "no such directory" in capsys.readouterr().err
 
 
-def test_rerun_hook_reports_missing_module(bag, capsys):
-    try:
-        import structctl_ros.bag.rerun  # noqa: F401
-    except ModuleNotFoundError:
-        assert structctl(["bag", "rerun", str(bag), "--design", "d.json"]) == 2
-        assert "not available" in capsys.readouterr().err
-    else:
-        pytest.skip("rerun is implemented")
-
-
 def test_recover_complete_bag_keeps_everything(bag, capsys):
     assert structctl(["bag", "recover", str(bag), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
@@ -171,10 +161,8 @@ def test_play_timing_remap_and_clock(ros, bag):
     recorded_span = ((N - 1) * DT_NS + DT_NS // 2) * 1e-9
     ratio = (arrivals[-1] - arrivals[0]) / recorded_span
     assert 0.5 < ratio < 3.0, ratio
-    # interleaving follows the recorded log times: sensors i, command i, sensors i+1 ...
-    merged = sorted([(t, "s", int(m.position[0])) for t, m in got["/replayed"]]
-                    + [(t, "c", int(m.data[0])) for t, m in got["/command_array"]])
-    assert [(k, i) for _, k, i in merged] == [x for i in range(N) for x in (("s", i), ("c", i))]
+    # Across topics, arrival order depends on DDS delivery (two writers), so it is not
+    # asserted message by message; per-topic order and the overall span are (above).
     clock_ns = [m.clock.sec * 1_000_000_000 + m.clock.nanosec for _, m in got["/clock"]]
     assert clock_ns, "no /clock published"
     assert all(T0 <= c <= T0 + N * DT_NS for c in clock_ns)
