@@ -25,6 +25,7 @@ import numpy as np
 
 from .errors import ConfigError, SimulationError
 from .lagrange import EquationsOfMotion, NumericDynamics
+from .simulate import PlantStepper
 
 __all__ = ["METHODS", "rk4_step", "implicit_midpoint_step", "trapezoidal_step",
            "finite_difference_jacobian", "choose_method", "NonlinearPlant", "simulate_nonlinear"]
@@ -149,7 +150,7 @@ def _select_outputs(dyn: NumericDynamics, outputs) -> tuple[tuple[str, ...], Cal
     return tuple(outputs), read
 
 
-class NonlinearPlant:
+class NonlinearPlant(PlantStepper):
     """Sampled nonlinear plant with the interface of :class:`~structctl_ros.core.simulate.DiscretePlant`.
 
     Parameters
@@ -201,26 +202,6 @@ class NonlinearPlant:
     def t_s(self) -> float:
         """Time of the current sample ``k dt``."""
         return self.k * self.dt_s
-
-    def reset(self, x0=None) -> None:
-        """Set ``x_0`` (zeros if omitted) and the sample counter to 0."""
-        if x0 is None:
-            self._x.fill(0.0)
-        else:
-            x = np.asarray(x0, dtype=np.float64)
-            if x.shape != self._x.shape or not np.all(np.isfinite(x)):
-                raise ConfigError("x0", f"expected a finite array of shape {self._x.shape}, got shape {x.shape}",
-                                  source="argument")
-            self._x[:] = x
-        self.k = 0
-
-    def _vec(self, value, zero: np.ndarray, name: str) -> np.ndarray:
-        if value is None:
-            return zero
-        arr = np.asarray(value, dtype=np.float64)
-        if arr.shape != zero.shape:
-            raise SimulationError(f"plant {name}: expected shape {zero.shape}, got {arr.shape}")
-        return arr
 
     def output(self, u_held=None, w=None) -> np.ndarray:
         """``y_k = y(q_k, q'_k)`` (p,); ``u_held`` and ``w`` are checked only (no feedthrough)."""

@@ -14,7 +14,7 @@ import numpy as np
 from .discretize import DiscreteStateSpace
 from .errors import ConfigError, SimulationError
 
-__all__ = ["DiscretePlant", "simulate_open_loop"]
+__all__ = ["PlantStepper", "DiscretePlant", "simulate_open_loop"]
 
 
 def _readonly(arr: np.ndarray) -> np.ndarray:
@@ -23,7 +23,41 @@ def _readonly(arr: np.ndarray) -> np.ndarray:
     return view
 
 
-class DiscretePlant:
+class PlantStepper:
+    """Shared state handling of the plant steppers (linear :class:`DiscretePlant`,
+    :class:`~structctl_ros.core.nonlinear.NonlinearPlant`).
+
+    Subclasses allocate ``self._x`` (ns,), ``self._zero_u`` (m,), ``self._zero_w`` (nw,)
+    and set ``self.k`` before calling :meth:`reset`.
+    """
+
+    _x: np.ndarray
+    _zero_u: np.ndarray
+    _zero_w: np.ndarray
+    k: int
+
+    def reset(self, x0: np.ndarray | None = None) -> None:
+        """Set ``x_0 = x0`` (zeros if omitted) and the sample counter to 0."""
+        if x0 is None:
+            self._x.fill(0.0)
+        else:
+            x = np.asarray(x0, dtype=np.float64)
+            if x.shape != self._x.shape or not np.all(np.isfinite(x)):
+                raise ConfigError("x0", f"expected a finite array of shape {self._x.shape}, got shape {x.shape}",
+                                  source="argument")
+            self._x[:] = x
+        self.k = 0
+
+    def _vec(self, value, zero: np.ndarray, field: str) -> np.ndarray:
+        if value is None:
+            return zero
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != zero.shape:
+            raise SimulationError(f"plant {field}: expected shape {zero.shape}, got {arr.shape}")
+        return arr
+
+
+class DiscretePlant(PlantStepper):
     """Stateful sampled plant; all work arrays are preallocated.
 
     Parameters
@@ -58,26 +92,6 @@ class DiscretePlant:
     def state(self) -> np.ndarray:
         """(ns,) current state ``x_k`` (read-only view of the internal array)."""
         return self._state_view
-
-    def reset(self, x0: np.ndarray | None = None) -> None:
-        """Set ``x_0 = x0`` (zeros if omitted) and the sample counter to 0."""
-        if x0 is None:
-            self._x.fill(0.0)
-        else:
-            x = np.asarray(x0, dtype=np.float64)
-            if x.shape != self._x.shape or not np.all(np.isfinite(x)):
-                raise ConfigError("x0", f"expected a finite array of shape {self._x.shape}, got shape {x.shape}",
-                                  source="argument")
-            self._x[:] = x
-        self.k = 0
-
-    def _vec(self, value, zero: np.ndarray, field: str) -> np.ndarray:
-        if value is None:
-            return zero
-        arr = np.asarray(value, dtype=np.float64)
-        if arr.shape != zero.shape:
-            raise SimulationError(f"plant {field}: expected shape {zero.shape}, got {arr.shape}")
-        return arr
 
     def output(self, u_held=None, w=None) -> np.ndarray:
         """``y_k = C x_k + D u_held + F w_k``.
