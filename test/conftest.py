@@ -41,3 +41,22 @@ def ros_domain(monkeypatch) -> int:
 @pytest.fixture
 def repo_root() -> Path:
     return REPO
+
+
+@pytest.fixture(scope="module")
+def ros():
+    """rclpy initialised once for the test module, on its own domain id, localhost only."""
+    keys = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")
+    saved = {key: os.environ.get(key) for key in keys}
+    os.environ["ROS_DOMAIN_ID"] = str(_next_domain_id())
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    import rclpy
+
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+    for key, value in saved.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value

@@ -56,19 +56,6 @@ def index_of(kind: str, msg) -> int:
 KINDS = ("sensors", "command_array", "diagnostics")
 
 
-@pytest.fixture(scope="module")
-def ros():
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ["ROS_DOMAIN_ID"] = str(10 + (os.getpid() + 37) % 90)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
-    for key, value in saved.items():
-        if value is None:
-            os.environ.pop(key, None)
-        else:
-            os.environ[key] = value
 
 
 def spin_until(executor, condition, timeout_s=20.0):
