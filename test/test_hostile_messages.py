@@ -41,7 +41,7 @@ CASES = [("plant_sim", "command", "effort", "actuators"),
          ("estimator", "applied", "effort", "actuators"),
          ("controller", "estimate", "position", "states"),
          ("controller", "sensors", "position", "sensors")]
-KINDS = ["non_finite", "wrong_length", "unknown_name", "stale_stamp", "future_stamp"]
+KINDS = ["non_finite", "wrong_length", "unknown_name", "stale_stamp"]
 # estimator / controller decode without a time reference: a far-future stamp is accepted
 # and then every real sample looks old (needs now_ns in estimator.py / controller.py)
 NO_FUTURE_CHECK = {"estimator", "controller"}
@@ -52,7 +52,8 @@ def suite(tmp_path_factory):
     import os
 
     mp = pytest.MonkeyPatch()
-    mp.setenv("ROS_DOMAIN_ID", str(1 + (os.getpid() * 11 + 57) % 101))   # own domain for the module
+    # own domain for the module, outside conftest's 1..101 (no cross-talk with parallel pytest runs)
+    mp.setenv("ROS_DOMAIN_ID", str(102 + os.getpid() % 100))
     mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     d = Drill(CONFIG, tmp_path_factory.mktemp("hostile") / "run", wall_period_s=WALL_PERIOD_S,
               supervised=False, design_kwargs=DESIGN)
@@ -107,10 +108,21 @@ def _counter(d, node: str, key: str) -> int:
 
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("node,topic,fld,which", CASES, ids=[f"{c[0]}-{c[1]}" for c in CASES])
-def test_flood_is_dropped_counted_and_loop_runs(suite, node, topic, fld, which, kind, request):
-    if kind == "future_stamp" and node in NO_FUTURE_CHECK:
+def test_flood_is_dropped_counted_and_loop_runs(suite, node, topic, fld, which, kind):
+    _flood(suite, node, topic, fld, which, kind)
+
+
+# LAST (module order): an accepted far-future stamp makes every later real sample look old,
+# which poisons the shared suite for anything after it
+@pytest.mark.parametrize("node,topic,fld,which", CASES, ids=[f"{c[0]}-{c[1]}" for c in CASES])
+def test_future_stamp_flood_is_dropped(suite, node, topic, fld, which, request):
+    if node in NO_FUTURE_CHECK:
         request.applymarker(pytest.mark.xfail(strict=True, reason=f"{node} accepts far-future stamps "
                                               "(no time reference in its decoder); see report"))
+    _flood(suite, node, topic, fld, which, "future_stamp")
+
+
+def _flood(suite, node, topic, fld, which, kind):
     d, p = suite, suite.probe
     names = _names(d, which)
     key = f"dropped_{kind}"
