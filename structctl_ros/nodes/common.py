@@ -41,6 +41,7 @@ import json
 import math
 import os
 import sys
+import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -331,6 +332,9 @@ COMMON_PARAMETERS = (
     ParamSpec("estimate_topic", "estimate", "JointState: state estimate (position)"),
     ParamSpec("ready_topic", "/structctl/ready", "latched std_msgs/String: name of a node ready to run"),
     ParamSpec("done_topic", "plant_done", "latched std_msgs/Bool: the plant finished the run"),
+    ParamSpec("realtime_priority", 0, "opt-in SCHED_FIFO priority (1..99) of the hot loop thread; 0 = off"),
+    ParamSpec("cpu_affinity", "", "opt-in CPU list of the hot loop thread, e.g. '1' or '0,1'; empty = any"),
+    ParamSpec("spin_margin_us", 100, "periodic tick: busy-wait this long before each deadline"),
 )
 
 
@@ -430,6 +434,178 @@ def _json_default(value: Any) -> Any:
 
 
 # --------------------------------------------------------------------------------------
+# hot loop: data subscriptions and the periodic tick outside the rclpy executor
+# --------------------------------------------------------------------------------------
+class HotLoop:
+    """A dedicated thread serving a node's data subscriptions and an optional periodic tick.
+
+    rclpy's executor rebuilds a wait set over *every* entity of the node (lifecycle and
+    parameter services, timers, ...) and dispatches through coroutines for each message
+    (several hundred microseconds per callback here). The hot loop waits on a wait set
+    holding only the data subscriptions (created on a companion node ``<name>_rt`` in the
+    same namespace that no executor spins), takes each message and calls its callback
+    directly; services, parameters and slow timers stay on the executor thread.
+
+    A periodic tick (``set_periodic``) runs on absolute deadlines ``t0 + j period``: the
+    wait set waits until ``spin_margin_ns`` before the deadline, then the thread spins on
+    ``time.monotonic_ns`` to it. A late tick is run at once (no sample is skipped).
+
+    Every callback and tick runs under :attr:`lock` (re-entrant); executor-side callbacks
+    that touch the same state take it too.
+    """
+
+    def __init__(self, node, *, spin_margin_ns: int = 100_000, wait_cap_ns: int = 50_000_000) -> None:
+        import threading
+
+        from rclpy.node import Node
+
+        self.node = node
+        self.lock = threading.RLock()
+        self.helper = Node(f"{node.get_name()}_rt", namespace=node.get_namespace(), context=node.context,
+                           start_parameter_services=False, enable_rosout=False)
+        self._guard = self.helper.create_guard_condition(lambda: None)
+        self._subs: list[tuple[Any, Callable[[Any], None]]] = []
+        self._thread: Any = None
+        self._running = False
+        self.spin_margin_ns = int(spin_margin_ns)
+        self.wait_cap_ns = int(wait_cap_ns)
+        self._period_ns = 0
+        self._next_ns = 0
+        self._tick: Callable[[], None] | None = None
+        self.realtime_priority = 0
+        self.cpu_affinity: set[int] = set()
+        self.priority_error: str | None = None
+        self.callback_errors = 0
+
+    # ---- entities ------------------------------------------------------------------
+    def subscribe(self, msg_type, topic: str, callback, qos):
+        sub = self.helper.create_subscription(msg_type, topic, callback, qos)
+        self._subs.append((sub, callback))
+        return sub
+
+    def owns(self, entity) -> bool:
+        return any(entity is sub for sub, _ in self._subs)
+
+    def unsubscribe(self, sub) -> None:
+        self._subs = [(s, cb) for s, cb in self._subs if s is not sub]
+        self.helper.destroy_subscription(sub)
+
+    # ---- periodic tick -------------------------------------------------------------
+    def set_periodic(self, period_s: float, tick: Callable[[], None], *, start_ns: int | None = None) -> None:
+        """Call ``tick()`` at ``start_ns + j period_s`` (default: now) on the loop thread."""
+        with self.lock:
+            self._period_ns = int(round(period_s * NS_PER_S))
+            self._next_ns = time.monotonic_ns() if start_ns is None else int(start_ns)
+            self._tick = tick
+        self._guard.trigger()
+
+    def clear_periodic(self) -> None:
+        with self.lock:
+            self._tick = None
+
+    # ---- thread --------------------------------------------------------------------
+    def start(self) -> None:
+        import threading
+
+        if self._thread is not None:
+            return
+        self._running = True
+        self._thread = threading.Thread(target=self._run, name=f"{self.node.get_name()}_hot", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        thread, self._thread = self._thread, None
+        self._running = False
+        self.clear_periodic()
+        if thread is not None:
+            try:
+                self._guard.trigger()
+            except Exception:  # noqa: BLE001 - context already shut down
+                pass
+            thread.join(timeout=5.0)
+
+    def destroy(self) -> None:
+        self.stop()
+        try:
+            self.helper.destroy_node()
+        except Exception:  # noqa: BLE001
+            pass
+
+    def _set_priority(self) -> None:
+        """Opt-in scheduling of this thread (``os.sched_*`` with pid 0 act on the caller)."""
+        self.priority_error = None
+        errors = []
+        if self.cpu_affinity:
+            try:
+                os.sched_setaffinity(0, self.cpu_affinity)
+            except (OSError, AttributeError, ValueError) as exc:
+                errors.append(f"affinity {sorted(self.cpu_affinity)}: {exc}")
+        if self.realtime_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.realtime_priority)))
+            except (OSError, AttributeError) as exc:
+                errors.append(f"SCHED_FIFO {self.realtime_priority}: {exc}")
+        if errors:
+            self.priority_error = "; ".join(errors)
+            self.node.get_logger().warning("hot loop scheduling not applied: " + self.priority_error)
+
+    def _run(self) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        self._set_priority()
+        subs = list(self._subs)
+        ctx = self.node.context
+        try:
+            with ctx.handle:
+                wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, ctx.handle)
+                while self._running and ctx.ok():
+                    self._wait(wait_set, subs)
+        except Exception:  # noqa: BLE001 - context torn down under us: stop quietly
+            if self._running and ctx.ok():
+                self.node.get_logger().error("hot loop: " + traceback.format_exc())
+
+    def _wait(self, wait_set, subs) -> None:
+        tick = self._tick
+        timeout = self.wait_cap_ns
+        if tick is not None:
+            timeout = min(timeout, self._next_ns - self.spin_margin_ns - time.monotonic_ns())
+        if timeout > 0:
+            wait_set.clear_entities()
+            for sub, _ in subs:
+                wait_set.add_subscription(sub.handle)
+            wait_set.add_guard_condition(self._guard.handle)
+            wait_set.wait(timeout)
+            ready = wait_set.get_ready_entities("subscription")
+            for sub, callback in subs:
+                if sub.handle.pointer in ready:
+                    self._take(sub, callback)
+        if tick is not None and self._tick is tick:
+            now = time.monotonic_ns()
+            if now >= self._next_ns - self.spin_margin_ns:
+                while now < self._next_ns:
+                    now = time.monotonic_ns()
+                self._next_ns += self._period_ns
+                with self.lock:
+                    if self._tick is tick:
+                        self._call(tick)
+
+    def _take(self, sub, callback) -> None:
+        with sub.handle:
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        if taken is None:
+            return
+        with self.lock:
+            self._call(callback, taken[0])
+
+    def _call(self, fn, *args) -> None:
+        try:
+            fn(*args)
+        except Exception:  # noqa: BLE001 - one bad callback must not stop the loop
+            self.callback_errors += 1
+            self.node.get_logger().error(traceback.format_exc())
+
+
+# --------------------------------------------------------------------------------------
 # lifecycle base node
 # --------------------------------------------------------------------------------------
 class StructNode(LifecycleNode):
@@ -463,6 +639,8 @@ class StructNode(LifecycleNode):
         period = float(self.get_parameter("diagnostics_period_s").value)
         self._diag_timer = self.create_timer(period if period > 0 else 1.0, self.publish_diagnostics)
         self._ready_pub = None
+        self._ready_timer = None
+        self.hot_loop = HotLoop(self)
 
     # ---- parameters -------------------------------------------------------------
     def p(self, name: str) -> Any:
@@ -477,9 +655,14 @@ class StructNode(LifecycleNode):
         self._entities.append(pub)
         return pub
 
-    def make_subscription(self, msg_type, topic: str, callback, qos=None):
-        sub = self.create_subscription(msg_type, topic, callback,
-                                       qos if qos is not None else self.data_qos())
+    def make_subscription(self, msg_type, topic: str, callback, qos=None, *, hot: bool = False):
+        """A subscription destroyed on cleanup; ``hot=True``: served by :attr:`hot_loop`
+        (the per-sample data path), else by the executor (latched, slow topics)."""
+        qos = qos if qos is not None else self.data_qos()
+        if hot:
+            sub = self.hot_loop.subscribe(msg_type, topic, callback, qos)
+        else:
+            sub = self.create_subscription(msg_type, topic, callback, qos)
         self._entities.append(sub)
         return sub
 
@@ -492,8 +675,11 @@ class StructNode(LifecycleNode):
         from rclpy.publisher import Publisher
         from rclpy.subscription import Subscription
 
+        self.hot_loop.stop()
         for ent in reversed(self._entities):
-            if isinstance(ent, Publisher):
+            if self.hot_loop.owns(ent):
+                self.hot_loop.unsubscribe(ent)
+            elif isinstance(ent, Publisher):
                 self.destroy_publisher(ent)
             elif isinstance(ent, Subscription):
                 self.destroy_subscription(ent)
@@ -508,7 +694,7 @@ class StructNode(LifecycleNode):
         self._ready_sent = False
         if self._ready_pub is None:
             self._ready_pub = self.make_publisher(String, str(self.p("ready_topic")), latched_qos())
-        self.make_timer(0.02, self._poll_ready)
+        self._ready_timer = self.make_timer(0.02, self._poll_ready)
 
     def _poll_ready(self) -> None:
         if self._ready_sent or not self.active or self._ready_check is None:
@@ -516,6 +702,7 @@ class StructNode(LifecycleNode):
         if self._ready_check():
             self._ready_pub.publish(String(data=self.get_name()))
             self._ready_sent = True
+            self._ready_timer.cancel()  # no executor wake-ups competing with the hot loop
 
     # ---- lifecycle ---------------------------------------------------------------
     def on_configure(self, state) -> TransitionCallbackReturn:
@@ -542,17 +729,37 @@ class StructNode(LifecycleNode):
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         try:
-            self.activate_node()
+            self._configure_hot_loop()
+            with self.hot_loop.lock:
+                self.activate_node()
         except Exception as exc:  # noqa: BLE001
             self.failure_reason = f"activate failed: {type(exc).__name__}: {exc}"
             self.get_logger().error(self.failure_reason)
             return TransitionCallbackReturn.FAILURE
         self.active = True
+        self.hot_loop.start()
         self.get_logger().info("active")
         return TransitionCallbackReturn.SUCCESS
 
+    def _configure_hot_loop(self) -> None:
+        loop = self.hot_loop
+        prio = int(self.p("realtime_priority"))
+        if not 0 <= prio <= 99:
+            raise ConfigError("realtime_priority", f"expected 0 (off) .. 99, got {prio}", source="parameter")
+        text = str(self.p("cpu_affinity")).strip()
+        try:
+            cpus = {int(c) for c in text.split(",") if c.strip()}
+        except ValueError:
+            raise ConfigError("cpu_affinity", f"expected a comma-separated CPU list, got {text!r}",
+                              source="parameter") from None
+        margin = int(self.p("spin_margin_us"))
+        if margin < 0:
+            raise ConfigError("spin_margin_us", f"expected >= 0, got {margin}", source="parameter")
+        loop.realtime_priority, loop.cpu_affinity, loop.spin_margin_ns = prio, cpus, margin * 1000
+
     def on_deactivate(self, state) -> TransitionCallbackReturn:
         self.active = False
+        self.hot_loop.stop()
         self.deactivate_node()
         self.write_final_stats()
         return TransitionCallbackReturn.SUCCESS
@@ -566,11 +773,13 @@ class StructNode(LifecycleNode):
 
     def on_shutdown(self, state) -> TransitionCallbackReturn:
         self.active = False
+        self.hot_loop.stop()
         self.write_final_stats()
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state) -> TransitionCallbackReturn:
         self.active = False
+        self.hot_loop.stop()
         self.get_logger().error("error processing; node back to unconfigured")
         self._destroy_entities()
         self._ready_pub = None
@@ -600,9 +809,17 @@ class StructNode(LifecycleNode):
     def lifecycle_label(self) -> str:
         return str(self._state_machine.current_state[1])
 
+    def destroy_node(self) -> None:
+        self.hot_loop.destroy()
+        super().destroy_node()
+
     def full_stats(self) -> dict[str, Any]:
         out: dict[str, Any] = {"state": self.lifecycle_label()}
         out |= self.drops.as_dict()
+        if self.hot_loop.priority_error:
+            out["scheduling_error"] = self.hot_loop.priority_error
+        if self.hot_loop.callback_errors:
+            out["callback_errors"] = self.hot_loop.callback_errors
         try:
             out |= self.stats()
         except Exception as exc:  # noqa: BLE001 - reporting must never kill the node
@@ -656,7 +873,13 @@ def _kv(value: Any) -> str:
 # process entry point
 # --------------------------------------------------------------------------------------
 def _make_executor():
-    """``STRUCTCTL_EXECUTOR=events`` selects rclpy's EventsExecutor (experimental, faster)."""
+    """The executor of the services, parameters and slow timers (data: :class:`HotLoop`).
+
+    ``STRUCTCTL_EXECUTOR=events`` selects rclpy's experimental EventsExecutor. With the
+    rclpy 9.1.2 PyPI wheel it dispatches nothing (no timer, no subscription callback
+    ever runs), busy-spins a core and ignores SIGINT/SIGTERM -- kept only for
+    experiments with other builds.
+    """
     from rclpy.executors import SingleThreadedExecutor
 
     if os.environ.get("STRUCTCTL_EXECUTOR", "single") == "events":
@@ -722,6 +945,7 @@ def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
     finally:
         if node is not None:
             node.active = False
+            node.hot_loop.stop()
             node.write_final_stats()
             try:
                 node.destroy_node()

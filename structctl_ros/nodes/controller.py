@@ -74,10 +74,10 @@ class ControllerNode(StructNode):
         self.pub_array = self.make_publisher(Float64MultiArray, topic) if topic else None
         self.array_msg = Float64MultiArray()
         self.sub_x = self.make_subscription(JointState, str(self.p("estimate_topic")),
-                                            lambda msg: self._on_signal(msg, "state"))
+                                            lambda msg: self._on_signal(msg, "state"), hot=True)
         # sensors only if some law reads them (saves one message per sample otherwise)
         self.sub_y = (self.make_subscription(JointState, str(self.p("sensors_topic")),
-                                             lambda msg: self._on_signal(msg, "output"))
+                                             lambda msg: self._on_signal(msg, "output"), hot=True)
                       if "output" in {law.signal for law in laws.values()} else None)
         self.timing = LoopTiming(0.0 if bool(self.p("lockstep")) else sc.dt_s)
         self._reset()

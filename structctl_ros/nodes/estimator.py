@@ -63,9 +63,11 @@ class EstimatorNode(StructNode):
         self.pub = self.make_publisher(JointState, str(self.p("estimate_topic")))
         applied = str(self.p("applied_topic"))
         self.use_applied = bool(applied)
-        self.sub_y = self.make_subscription(JointState, str(self.p("sensors_topic")), self._on_sensors)
+        self.sub_y = self.make_subscription(JointState, str(self.p("sensors_topic")), self._on_sensors,
+                                            hot=True)
         self.sub_u = self.make_subscription(
-            JointState, applied if self.use_applied else str(self.p("command_topic")), self._on_force)
+            JointState, applied if self.use_applied else str(self.p("command_topic")), self._on_force,
+            hot=True)
         self.timing = LoopTiming(0.0 if bool(self.p("lockstep")) else sc.dt_s)
         self.nis = RingStats()
         self.zero_x = np.zeros(est.n_states)

@@ -5,8 +5,10 @@ only), ``applied`` (``u_{k-1}``, the force held over the interval ending at ``t_
 ``sensors`` (``y_k = C x_k + D u_{k-1} + F w_k + v_k``) and ``truth`` (``x_k``); then it
 advances ``x_{k+1}`` with the command ``u_k`` held.
 
-Real-time mode: a wall timer at ``rate_hz * realtime_factor``; at each tick the latest
-command received is applied (ZOH). A command older than ``command_timeout_periods``
+Real-time mode: ticks at ``rate_hz * realtime_factor`` on absolute deadlines, run by the
+node's hot loop thread (``common.HotLoop``: wait for commands until just before the
+deadline, spin to it, publish from that thread); at each tick the latest command
+received is applied (ZOH). A command older than ``command_timeout_periods``
 samples is replaced by zero force (counted: ``command_timeouts``); a command that did not
 answer the previous sample in time is counted as ``late_commands``.
 
@@ -103,7 +105,7 @@ class PlantSim(StructNode):
         self.pub_truth = self.make_publisher(JointState, str(self.p("truth_topic")))
         self.pub_clock = self.make_publisher(Clock, "/clock", clock_qos()) if self.lockstep else None
         self.pub_done = self.make_publisher(Bool, str(self.p("done_topic")), latched_qos())
-        self.make_subscription(JointState, str(self.p("command_topic")), self._on_command)
+        self.make_subscription(JointState, str(self.p("command_topic")), self._on_command, hot=True)
         self.make_subscription(String, str(self.p("ready_topic")), self._on_ready, latched_qos())
         self.clock_msg = Clock()
         self.ready_nodes: set[str] = set()
@@ -138,6 +140,7 @@ class PlantSim(StructNode):
         self._start_timer = self.make_timer(0.01, self._try_start)
 
     def deactivate_node(self) -> None:
+        self.hot_loop.clear_periodic()
         for timer in (getattr(self, "_tick_timer", None), getattr(self, "_start_timer", None)):
             if timer is not None:
                 timer.cancel()
@@ -152,6 +155,10 @@ class PlantSim(StructNode):
                 and self.pub_applied.get_subscription_count() >= int(self.p("min_output_subscribers")))
 
     def _try_start(self) -> None:
+        with self.hot_loop.lock:
+            self._start()
+
+    def _start(self) -> None:
         if self.started or not self.active or not self._links_ready():
             return
         self.started = True
@@ -163,8 +170,8 @@ class PlantSim(StructNode):
                                                self._lockstep_watchdog)
             self._begin_sample()
         else:
-            self._tick_timer = self.make_timer(self.tick_period_s, self._on_tick)
-            self._on_tick()
+            # absolute deadlines on the hot loop thread (first tick now), not a wall timer
+            self.hot_loop.set_periodic(self.tick_period_s, self._on_tick)
 
     # ---- one sample ----------------------------------------------------------------
     def _begin_sample(self) -> None:
@@ -217,6 +224,10 @@ class PlantSim(StructNode):
         return self.cmd_value
 
     def _lockstep_watchdog(self) -> None:
+        with self.hot_loop.lock:
+            self._check_lockstep_timeout()
+
+    def _check_lockstep_timeout(self) -> None:
         if not self.active or self.done or not self.waiting:
             return
         if time.monotonic_ns() - int(self.pub_wall_ns[self.k]) > self.lockstep_timeout_ns:
@@ -255,6 +266,7 @@ class PlantSim(StructNode):
     # ---- end of run ----------------------------------------------------------------
     def _finish(self) -> None:
         self.done = True
+        self.hot_loop.clear_periodic()
         if self._tick_timer is not None:
             self._tick_timer.cancel()
         self.pub_done.publish(Bool(data=True))

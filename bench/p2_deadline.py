@@ -1,0 +1,58 @@
+"""P2: deadline-miss fraction of the full real-time chain at 1 kHz and 2 kHz.
+
+A tick whose period exceeds 1.5 nominal periods is a miss (``LoopTiming``); fraction =
+misses / ticks of the plant. Ours: ``structctl run`` (plant_sim, estimator, controller,
+separate processes), 60 s (smoke: 3 s). Baseline: the bare rclpy relay chain
+(:mod:`bench.relay_chain`, rclpy wall timer) for the same time; ``ratio = relay / ours``
+(None when ours has no miss); the absolute target is a fraction < 0.1 %
+(``below_0p1pct``). Command timeouts (safe mode) and late commands are recorded.
+"""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from .common import figure
+from .live_chain import run_suite, scenario_file, sizes
+from .relay_chain import run_chain
+
+NAME = "p2_deadline"
+RATES_HZ = (1000, 2000)
+DURATION_S = 60.0
+SMOKE_DURATION_S = 3.0
+TARGET_FRACTION = 1e-3
+BASELINE = "bare rclpy relay chain (bench/relay_chain.py, rclpy wall timer), same duration"
+
+
+def _fraction(stats: dict) -> float | None:
+    ticks = stats.get("period_s_count")
+    misses = stats.get("deadline_misses")
+    if not ticks or misses is None:
+        return None
+    return misses / ticks
+
+
+def run(smoke: bool) -> list[dict]:
+    duration = SMOKE_DURATION_S if smoke else DURATION_S
+    out = []
+    with tempfile.TemporaryDirectory(prefix="bench_p2_") as tmp:
+        tmp = Path(tmp)
+        for rate in RATES_HZ:
+            config = scenario_file(tmp, rate_hz=rate, duration_s=duration + 1.0, name=f"two_mass_{rate}hz")
+            ours = run_suite(config, tmp / f"run_{rate}", duration_s=duration)
+            plant = ours["plant"]
+            relay = run_chain(rate, duration, sizes(config), timeout_s=duration * 3 + 120)
+            frac, base = _fraction(plant), _fraction(relay)
+            out.append(figure("deadline_miss_fraction", f"{rate} Hz, {duration:g} s", frac, "1", base,
+                              baseline=BASELINE, higher_is_better=True,
+                              rate_hz=rate, duration_s=duration, ticks=plant.get("period_s_count"),
+                              deadline_misses=plant.get("deadline_misses"),
+                              baseline_deadline_misses=relay.get("deadline_misses"),
+                              period_s_mean=plant.get("period_s_mean"), period_s_max=plant.get("period_s_max"),
+                              baseline_period_s_max=relay.get("period_s_max"),
+                              command_timeouts=plant.get("command_timeouts"),
+                              late_commands=plant.get("late_commands"),
+                              healthy=ours["summary"].get("healthy"),
+                              below_0p1pct=None if frac is None else bool(frac < TARGET_FRACTION),
+                              baseline_status="ok" if base is not None else "failed"))
+    return out
