@@ -2,7 +2,7 @@
 
 A tick whose period exceeds 1.5 nominal periods is a miss (``LoopTiming``); fraction =
 misses / ticks of the plant. Ours: ``structctl run`` (plant_sim, estimator, controller,
-separate processes), 60 s (smoke: 3 s). Baseline: the bare rclpy relay chain
+separate processes), 60 s (smoke: 2 s at 1 kHz only). Baseline: the bare rclpy relay chain
 (:mod:`bench.relay_chain`, rclpy wall timer) for the same time; ``ratio = relay / ours``
 (None when ours has no miss); the absolute target is a fraction < 0.1 %
 (``below_0p1pct``). Command timeouts (safe mode) and late commands are recorded.
@@ -18,8 +18,9 @@ from .relay_chain import run_chain
 
 NAME = "p2_deadline"
 RATES_HZ = (1000, 2000)
+SMOKE_RATES_HZ = (1000,)
 DURATION_S = 60.0
-SMOKE_DURATION_S = 3.0
+SMOKE_DURATION_S = 2.0
 TARGET_FRACTION = 1e-3
 BASELINE = "bare rclpy relay chain (bench/relay_chain.py, rclpy wall timer), same duration"
 
@@ -37,7 +38,7 @@ def run(smoke: bool) -> list[dict]:
     out = []
     with tempfile.TemporaryDirectory(prefix="bench_p2_") as tmp:
         tmp = Path(tmp)
-        for rate in RATES_HZ:
+        for rate in (SMOKE_RATES_HZ if smoke else RATES_HZ):
             config = scenario_file(tmp, rate_hz=rate, duration_s=duration + 1.0, name=f"two_mass_{rate}hz")
             ours = run_suite(config, tmp / f"run_{rate}", duration_s=duration)
             plant = ours["plant"]

@@ -6,7 +6,9 @@ at ``rate_hz`` from a plain rclpy wall timer; a relay "estimator" process answer
 ``sensors`` message with an ``estimate`` (ns positions, same stamp); a relay "controller"
 process answers each ``estimate`` with a ``command`` (m efforts, same stamp); the plant
 measures the latency ``command arrival - publication of the sample it answers`` and the
-timer period, exactly as ``plant_sim`` does. Every process is a plain ``rclpy.node.Node``
+timer period, exactly as ``plant_sim`` does. ``--lockstep``: no timer, the plant publishes
+sample k+1 as soon as the command answering sample k arrives (``rtf`` = simulated time /
+wall time between the first and the last publication, like plant_sim's lockstep). Every process is a plain ``rclpy.node.Node``
 spun by ``rclpy.spin`` (SingleThreadedExecutor), reliable KEEP_LAST 100 volatile QoS.
 
 ``python -m bench.relay_chain plant|estimator|controller --rate R --duration D --sizes p,m,ns
@@ -77,7 +79,7 @@ def _relay(role: str, sizes: tuple[int, int, int]) -> None:
 
 
 def _plant(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], out_path: str,
-           n_readers: int) -> None:
+           n_readers: int, lockstep: bool = False) -> None:
     import numpy as np
     import rclpy
     from sensor_msgs.msg import JointState
@@ -99,6 +101,8 @@ def _plant(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], out_p
         k = (msg.header.stamp.sec * NS + msg.header.stamp.nanosec) // dt_ns
         if 0 <= k < n and pub_ns[k]:
             latency[k] = (time.monotonic_ns() - pub_ns[k]) / NS
+            if lockstep and k == state["k"] - 1:
+                tick()
 
     def tick():
         k = state["k"]
@@ -122,15 +126,23 @@ def _plant(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], out_p
         if time.monotonic() - state["t_start"] > 60:
             raise SystemExit("relay_chain plant: relays not discovered within 60 s")
     time.sleep(0.5)  # let the reliable endpoints match both ways
-    timer = node.create_timer(1.0 / rate_hz, tick)
+    timer = None if lockstep else node.create_timer(1.0 / rate_hz, tick)
+    if lockstep:
+        tick()
     while rclpy.ok() and not state["done"]:
         rclpy.spin_once(node, timeout_sec=0.1)
-    timer.cancel()
+        if lockstep and state["k"] >= n and np.isfinite(latency[n - 1]):
+            break
+    if timer is not None:
+        timer.cancel()
     end = time.monotonic() + 0.5  # late commands of the last samples
     while time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)
     period = np.diff(ticks) / NS
-    Path(out_path).write_text(json.dumps(_stats(latency, period, 1.0 / rate_hz)))
+    stats = _stats(latency, period, 1.0 / rate_hz)
+    span = (pub_ns[n - 1] - pub_ns[0]) / NS
+    stats["rtf"] = (n - 1) / rate_hz / span if n > 1 and span > 0 else None
+    Path(out_path).write_text(json.dumps(stats))
     rclpy.try_shutdown()
 
 
@@ -151,7 +163,7 @@ def _stats(latency, period, period_s: float, *, deadline_factor: float = 1.5) ->
 
 
 def run_chain(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], *,
-              timeout_s: float = 120.0) -> dict:
+              lockstep: bool = False, timeout_s: float = 120.0) -> dict:
     """Start plant, estimator and controller relays on a fresh domain; the plant's stats."""
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(1 + (os.getpid() * 11 + int(time.time() * 1000)) % 101)
@@ -166,7 +178,8 @@ def run_chain(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], *,
         procs = [subprocess.Popen(base + [role] + common, env=env, cwd=REPO, start_new_session=True,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
                  for role in ("estimator", "controller")]
-        plant = subprocess.Popen(base + ["plant", *common, "--out", str(out)], env=env, cwd=REPO,
+        plant = subprocess.Popen(base + ["plant", *common, "--out", str(out)]
+                                 + (["--lockstep"] if lockstep else []), env=env, cwd=REPO,
                                  start_new_session=True, stdout=subprocess.DEVNULL,
                                  stderr=subprocess.PIPE, text=True)
         try:
@@ -195,10 +208,11 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default="2,1,4", help="p,m,ns: sensors, actuators, estimate states")
     ap.add_argument("--out", default="")
     ap.add_argument("--readers", type=int, default=1, help="readers of sensors before the start")
+    ap.add_argument("--lockstep", action="store_true", help="publish sample k+1 on the command for k")
     args = ap.parse_args(argv)
     sizes = tuple(int(s) for s in args.sizes.split(","))
     if args.role == "plant":
-        _plant(args.rate, args.duration, sizes, args.out, args.readers)
+        _plant(args.rate, args.duration, sizes, args.out, args.readers, args.lockstep)
     else:
         _relay(args.role, sizes)
     return 0

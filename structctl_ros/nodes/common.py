@@ -332,9 +332,13 @@ COMMON_PARAMETERS = (
     ParamSpec("estimate_topic", "estimate", "JointState: state estimate (position)"),
     ParamSpec("ready_topic", "/structctl/ready", "latched std_msgs/String: name of a node ready to run"),
     ParamSpec("done_topic", "plant_done", "latched std_msgs/Bool: the plant finished the run"),
-    ParamSpec("realtime_priority", 0, "opt-in SCHED_FIFO priority (1..99) of the hot loop thread; 0 = off"),
-    ParamSpec("cpu_affinity", "", "opt-in CPU list of the hot loop thread, e.g. '1' or '0,1'; empty = any"),
-    ParamSpec("spin_margin_us", 100, "periodic tick: busy-wait this long before each deadline"),
+    ParamSpec("realtime_priority", int(os.environ.get("STRUCTCTL_REALTIME_PRIORITY", "0") or 0),
+              "opt-in SCHED_FIFO priority (1..99) of the hot loop thread; 0 = off "
+              "(default from env STRUCTCTL_REALTIME_PRIORITY)"),
+    ParamSpec("cpu_affinity", os.environ.get("STRUCTCTL_CPU_AFFINITY", ""),
+              "opt-in CPU list of the hot loop thread, e.g. '1' or '0,1'; empty = any "
+              "(default from env STRUCTCTL_CPU_AFFINITY)"),
+    ParamSpec("spin_margin_us", 50, "periodic tick: busy-wait this long before each deadline"),
 )
 
 
@@ -454,7 +458,7 @@ class HotLoop:
     that touch the same state take it too.
     """
 
-    def __init__(self, node, *, spin_margin_ns: int = 100_000, wait_cap_ns: int = 50_000_000) -> None:
+    def __init__(self, node, *, spin_margin_ns: int = 50_000, wait_cap_ns: int = 50_000_000) -> None:
         import threading
 
         from rclpy.node import Node
@@ -575,10 +579,14 @@ class HotLoop:
                 wait_set.add_subscription(sub.handle)
             wait_set.add_guard_condition(self._guard.handle)
             wait_set.wait(timeout)
-            ready = wait_set.get_ready_entities("subscription")
-            for sub, callback in subs:
-                if sub.handle.pointer in ready:
-                    self._take(sub, callback)
+            if wait_set.get_ready_entities("subscription"):
+                # drain every subscription: a message that arrived meanwhile (the plant's
+                # ``sensors`` right after ``applied``) is served without another wait
+                taken = True
+                while taken:
+                    taken = False
+                    for sub, callback in subs:
+                        taken = self._take(sub, callback) or taken
         if tick is not None and self._tick is tick:
             now = time.monotonic_ns()
             if now >= self._next_ns - self.spin_margin_ns:
@@ -589,13 +597,14 @@ class HotLoop:
                     if self._tick is tick:
                         self._call(tick)
 
-    def _take(self, sub, callback) -> None:
+    def _take(self, sub, callback) -> bool:
         with sub.handle:
             taken = sub.handle.take_message(sub.msg_type, sub.raw)
         if taken is None:
-            return
+            return False
         with self.lock:
             self._call(callback, taken[0])
+        return True
 
     def _call(self, fn, *args) -> None:
         try:

@@ -54,7 +54,7 @@ class PlantSim(StructNode):
         ParamSpec("wait_for", "", "comma-separated node names to await on ready_topic before sample 0"),
         ParamSpec("publish_truth", True, "publish the plant state on truth_topic"),
         ParamSpec("min_output_subscribers", 0, "with wait_for: also wait for this many readers of "
-                                               "applied_topic (estimator, recorder)"),
+                                               "applied_topic and sensors_topic (estimator, recorder)"),
     )
 
     # ---- configuration -------------------------------------------------------------
@@ -151,8 +151,11 @@ class PlantSim(StructNode):
     def _links_ready(self) -> bool:
         if not self.wait_for:
             return True
-        return (self.wait_for <= self.ready_nodes and self.pub_sensors.get_subscription_count() > 0
-                and self.pub_applied.get_subscription_count() >= int(self.p("min_output_subscribers")))
+        readers = int(self.p("min_output_subscribers"))
+        # every reader of applied (estimator, recorder) must also hear sensors from sample 0
+        return (self.wait_for <= self.ready_nodes
+                and self.pub_sensors.get_subscription_count() >= max(1, readers)
+                and self.pub_applied.get_subscription_count() >= readers)
 
     def _try_start(self) -> None:
         with self.hot_loop.lock:
