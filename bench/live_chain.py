@@ -67,3 +67,33 @@ def run_suite(config: Path, run_dir: Path, *, duration_s: float, lockstep: bool 
     plant_json = Path(run_dir) / "plant_sim.json"
     plant = json.loads(plant_json.read_text())["stats"] if plant_json.exists() else {}
     return {"summary": summary, "plant": plant, "wall_s": wall, "exit_code": proc.returncode}
+
+
+def run_composed(config: Path, run_dir: Path, *, duration_s: float, timeout_s: float = 300.0) -> dict:
+    """plant_sim + ``nodes.composed`` (estimator and controller in one process), real time.
+
+    ``structctl run`` only starts separate processes, so this uses its building blocks
+    (params file, environment, start/stop) directly; returns ``{"plant", "done"}``.
+    """
+    from structctl_ros.commands import run as cli_run
+    from structctl_ros.core.config import load_scenario
+    from structctl_ros.core.control.design import save_design
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    scenario = load_scenario(config)
+    design = cli_run.design_for_scenario(scenario)
+    design_path = save_design(design, run_dir / "design.json")
+    nodes = ["estimator", "controller", "plant_sim"]
+    params = cli_run.write_params(run_dir / "params.yaml", config=Path(config).resolve(),
+                                  design=Path(design_path).resolve(), run_dir=run_dir.resolve(),
+                                  law=design.default_law, lockstep=False, duration_s=duration_s, nodes=nodes)
+    env = cli_run.node_environment(domain_id=int(_env()["ROS_DOMAIN_ID"]))
+    procs = {n: cli_run.start_node(n, params, run_dir, env) for n in ("composed", "plant_sim")}
+    try:
+        outcome = cli_run.wait_for_done(procs, run_dir, timeout_s)
+    finally:
+        cli_run.stop_processes(procs)
+    plant_json = run_dir / "plant_sim.json"
+    plant = json.loads(plant_json.read_text())["stats"] if plant_json.exists() else {}
+    return {"plant": plant, "done": outcome["done"]}

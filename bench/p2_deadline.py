@@ -1,8 +1,9 @@
 """P2: deadline-miss fraction of the full real-time chain at 1 kHz and 2 kHz.
 
 A tick whose period exceeds 1.5 nominal periods is a miss (``LoopTiming``); fraction =
-misses / ticks of the plant. Ours: ``structctl run`` (plant_sim, estimator, controller,
-separate processes), 60 s (smoke: 2 s at 1 kHz only). Baseline: the bare rclpy relay chain
+misses / ticks of the plant. Ours: ``structctl run`` (plant_sim, estimator, controller and the
+supervisor, separate processes: the full default chain) and, in full mode, the same
+without the supervisor (case ``... no supervisor``), 60 s (smoke: 2 s at 1 kHz only). Baseline: the bare rclpy relay chain
 (:mod:`bench.relay_chain`, rclpy wall timer) for the same time; ``ratio = relay / ours``
 (None when ours has no miss); the absolute target is a fraction < 0.1 %
 (``below_0p1pct``). Command timeouts (safe mode) and late commands are recorded.
@@ -22,6 +23,7 @@ SMOKE_RATES_HZ = (1000,)
 DURATION_S = 60.0
 SMOKE_DURATION_S = 2.0
 TARGET_FRACTION = 1e-3
+VARIANTS = (("", ()), (" no supervisor", ("--no-supervisor",)))  # smoke: the first only
 BASELINE = "bare rclpy relay chain (bench/relay_chain.py, rclpy wall timer), same duration"
 
 
@@ -35,25 +37,31 @@ def _fraction(stats: dict) -> float | None:
 
 def run(smoke: bool) -> list[dict]:
     duration = SMOKE_DURATION_S if smoke else DURATION_S
+    variants = VARIANTS[:1] if smoke else VARIANTS
     out = []
     with tempfile.TemporaryDirectory(prefix="bench_p2_") as tmp:
         tmp = Path(tmp)
         for rate in (SMOKE_RATES_HZ if smoke else RATES_HZ):
             config = scenario_file(tmp, rate_hz=rate, duration_s=duration + 1.0, name=f"two_mass_{rate}hz")
-            ours = run_suite(config, tmp / f"run_{rate}", duration_s=duration)
-            plant = ours["plant"]
             relay = run_chain(rate, duration, sizes(config), timeout_s=duration * 3 + 120)
-            frac, base = _fraction(plant), _fraction(relay)
-            out.append(figure("deadline_miss_fraction", f"{rate} Hz, {duration:g} s", frac, "1", base,
-                              baseline=BASELINE, higher_is_better=True,
-                              rate_hz=rate, duration_s=duration, ticks=plant.get("period_s_count"),
-                              deadline_misses=plant.get("deadline_misses"),
-                              baseline_deadline_misses=relay.get("deadline_misses"),
-                              period_s_mean=plant.get("period_s_mean"), period_s_max=plant.get("period_s_max"),
-                              baseline_period_s_max=relay.get("period_s_max"),
-                              command_timeouts=plant.get("command_timeouts"),
-                              late_commands=plant.get("late_commands"),
-                              healthy=ours["summary"].get("healthy"),
-                              below_0p1pct=None if frac is None else bool(frac < TARGET_FRACTION),
-                              baseline_status="ok" if base is not None else "failed"))
+            for i, (label, extra) in enumerate(variants):
+                ours = run_suite(config, tmp / f"run_{rate}_{i}", duration_s=duration, extra=extra)
+                out.append(record(rate, duration, label, ours, relay))
     return out
+
+
+def record(rate: float, duration: float, label: str, ours: dict, relay: dict) -> dict:
+    plant = ours["plant"]
+    frac, base = _fraction(plant), _fraction(relay)
+    return figure("deadline_miss_fraction", f"{rate} Hz, {duration:g} s{label}", frac, "1", base,
+                  baseline=BASELINE, higher_is_better=True,
+                  rate_hz=rate, duration_s=duration, ticks=plant.get("period_s_count"),
+                  deadline_misses=plant.get("deadline_misses"),
+                  baseline_deadline_misses=relay.get("deadline_misses"),
+                  period_s_mean=plant.get("period_s_mean"), period_s_max=plant.get("period_s_max"),
+                  baseline_period_s_max=relay.get("period_s_max"),
+                  command_timeouts=plant.get("command_timeouts"),
+                  late_commands=plant.get("late_commands"),
+                  healthy=ours["summary"].get("healthy"),
+                  below_0p1pct=None if frac is None else bool(frac < TARGET_FRACTION),
+                  baseline_status="ok" if base is not None else "failed")

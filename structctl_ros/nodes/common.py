@@ -898,15 +898,19 @@ def _make_executor():
     return SingleThreadedExecutor()
 
 
-def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
-    """Run one node in this process.
+def main(node_cls: type | Sequence[type], argv: Sequence[str] | None = None, *,
+         name: str | None = None) -> int:
+    """Run one node (or several: a sequence of classes, composed in one executor) here.
 
     ``--help`` prints the usage with all parameters and exits 0 without
-    initialising ROS. ``--autostart`` configures and activates the node itself.
+    initialising ROS. ``--autostart`` configures and activates the node(s) itself.
     Everything from ``--ros-args`` on is passed to rclpy. SIGINT/SIGTERM stop the
-    node cleanly: the final statistics are written to ``run_dir`` before exit.
+    node(s) cleanly: the final statistics are written to ``run_dir`` before exit.
+    Composed nodes keep their own names (parameters ``<node>: ros__parameters:``) and
+    hot loops; data between them stays in the process (DDS intra-process delivery).
     """
-    name = node_cls.NODE_NAME
+    classes = tuple(node_cls) if isinstance(node_cls, (tuple, list)) else (node_cls,)
+    name = name or classes[0].NODE_NAME
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--ros-args" in argv:
         cut = argv.index("--ros-args")
@@ -919,7 +923,7 @@ def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--autostart", action="store_true")
     opts, unknown = parser.parse_known_args(own)
     if opts.help:
-        print(format_usage(name, node_cls.DESCRIPTION, node_cls.all_parameters()))
+        print("\n\n".join(format_usage(name, cls.DESCRIPTION, cls.all_parameters()) for cls in classes))
         return 0
     if unknown:
         print(f"structctl_ros.nodes.{name}: unknown arguments {unknown} (use --help)", file=sys.stderr)
@@ -930,19 +934,19 @@ def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=[f"structctl_ros.nodes.{name}"] + ros, signal_handler_options=SignalHandlerOptions.ALL)
-    node = None
+    nodes: list[StructNode] = []
     code = 0
     try:
-        node = node_cls()
         executor = _make_executor()
-        executor.add_node(node)
+        for cls in classes:
+            nodes.append(cls())
+            executor.add_node(nodes[-1])
         if opts.autostart:
-            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                node.write_final_stats()
-                return 1
-            if node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
-                node.write_final_stats()
-                return 1
+            for node in nodes:
+                for trigger in (node.trigger_configure, node.trigger_activate):
+                    if trigger() != TransitionCallbackReturn.SUCCESS:
+                        node.write_final_stats()
+                        return 1
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -952,7 +956,7 @@ def main(node_cls: type, argv: Sequence[str] | None = None) -> int:
             code = 1
         # else: an rclpy call raced with the signal-triggered shutdown; that is a clean stop
     finally:
-        if node is not None:
+        for node in nodes:
             node.active = False
             node.hot_loop.stop()
             node.write_final_stats()
