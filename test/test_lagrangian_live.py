@@ -14,12 +14,6 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config/double_pendulum_lqr.yaml"
 
-_PLANT_NODE = (REPO / "structctl_ros/nodes/plant_sim.py").read_text()
-pytestmark = pytest.mark.skipif(
-    "make_plant" not in _PLANT_NODE,
-    reason="nodes/plant_sim.py still builds DiscretePlant(scenario.discrete) (linear plant); the "
-           "nonlinear plant needs `self.plant = sc.make_plant()` there (owner: plant_sim)")
-
 
 def test_live_nonlinear_double_pendulum_matches_offline(ros_domain, tmp_path):
     from structctl_ros.commands.run import load_trace

@@ -1,4 +1,5 @@
-"""``plant_sim``: the sampled structure (``core.simulate.DiscretePlant``) as a lifecycle node.
+"""``plant_sim``: the sampled structure (``Scenario.make_plant()``: ``DiscretePlant``, or the
+nonlinear Lagrangian plant in deviation coordinates) as a lifecycle node.
 
 Per sample ``k`` (``t_k = k dt``) the plant publishes, in this order: ``/clock`` (lockstep
 only), ``applied`` (``u_{k-1}``, the force held over the interval ending at ``t_k``),
@@ -59,8 +60,6 @@ class PlantSim(StructNode):
 
     # ---- configuration -------------------------------------------------------------
     def configure_node(self) -> None:
-        from structctl_ros.core.simulate import DiscretePlant
-
         sc = load_scenario_param(str(self.p("config_file")))
         self.scenario = sc
         self.dt_s = sc.dt_s
@@ -90,7 +89,9 @@ class PlantSim(StructNode):
         self.wait_for = {s.strip() for s in str(self.p("wait_for")).split(",") if s.strip()}
 
         dss = sc.discrete
-        self.plant = DiscretePlant(dss)
+        # linear models: DiscretePlant; Lagrangian ones: the nonlinear equations (deviation
+        # coordinates); reset() returns to the scenario's initial state
+        self.plant = sc.make_plant()
         self.m, self.p_out, self.ns = dss.n_inputs, dss.n_outputs, dss.n_states
         self.limit = np.asarray(sc.saturation_n, dtype=np.float64)
         names_u = [a.name for a in sc.actuators]
