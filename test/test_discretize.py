@@ -192,3 +192,29 @@ def test_van_loan_survives_stiff_heavily_damped_modes():
     Phi = scipy.linalg.expm(A * dt)
     qd = discretize_noise_van_loan(A, G, np.eye(1), dt)
     np.testing.assert_allclose(qd, P - Phi @ P @ Phi.T, rtol=1e-7, atol=1e-14)
+
+
+def test_plant_steps_decoupled_modes_per_mode_exactly_like_the_dense_product():
+    """A 100-mode beam (200 states): the O(ns) per-mode update equals Ad @ x + Bd u + Ed w."""
+    from structctl_ros.core.damping import modal_damping
+    from structctl_ros.core.fem import beam_model
+    from structctl_ros.core.modal import modal_analysis
+    from structctl_ros.core.simulate import DiscretePlant
+    from structctl_ros.core.statespace import modal_state_space
+
+    beam = beam_model(length_m=2.0, n_elements=60, EI_n_m2=50.0, rho_A_kg_m=1.5)
+    beam = modal_damping(beam, 0.02)
+    basis = modal_analysis(beam, n_modes=100)
+    acts = [io.actuator_at_point(beam, "tip", 2.0)]
+    sens = [io.sensor_at_point(beam, "mid", 1.0, "velocity")]
+    dss = discretize_zoh(modal_state_space(beam, basis, acts, sens), 1e-3)
+    plant = DiscretePlant(dss)
+    assert plant._blocks is not None, "modal model not recognised as decoupled"
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal(dss.n_states)
+    plant.reset(x)
+    for _ in range(20):
+        u = rng.standard_normal(1)
+        x = dss.Ad @ x + dss.Bd @ u
+        plant.step(u)
+        np.testing.assert_allclose(plant.state, x, rtol=1e-12, atol=1e-12 * np.abs(x).max())

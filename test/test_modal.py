@@ -112,3 +112,14 @@ def test_invalid_modal_arguments(kwargs):
     with pytest.raises(ConfigError) as info:
         modal_analysis(model, **kwargs)
     assert info.value.field == field
+
+
+def test_top_of_the_spectrum_stays_mass_orthonormal():
+    """1000 of the 1200 modes of a 600-element beam: the inverted pencil clusters the top
+    eigenvalues; the basis must still satisfy Phi^T M Phi = I and Phi^T K Phi = diag(w^2)."""
+    beam = beam_model(length_m=2.0, n_elements=600, EI_n_m2=50.0, rho_A_kg_m=1.5)
+    basis = modal_analysis(beam, n_modes=1000, method="dense")
+    M, K = beam.mass.toarray(), beam.stiffness.toarray()
+    phi, w2 = basis.shapes, basis.frequencies_rad_s**2
+    assert np.abs(phi.T @ M @ phi - np.eye(1000)).max() < 1e-10
+    assert np.abs(phi.T @ K @ phi - np.diag(w2)).max() < 1e-10 * w2.max()

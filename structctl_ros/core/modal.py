@@ -118,10 +118,24 @@ def _dense_eig(model: StructuralModel, r: int) -> tuple[np.ndarray, np.ndarray]:
     far = nu < 1e-6 * nu[0]
     lam[~far] = 1.0 / nu[~far] + sigma
     if np.any(far):
-        pf = phi[:, far]
-        lam[far] = np.einsum("ij,ij->j", pf, k @ pf) / np.einsum("ij,ij->j", pf, m @ pf)
+        lam[far], phi[:, far] = _far_modes_rayleigh_ritz(m, k, phi[:, ~far], phi[:, far])
     order = np.argsort(lam, kind="stable")
     return lam[order], phi[:, order]
+
+
+def _far_modes_rayleigh_ritz(m: np.ndarray, k: np.ndarray, near: np.ndarray,
+                             far: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenpairs far up the spectrum, where the inverted pencil's eigenvalues ``nu`` cluster
+    near 0 and LAPACK returns vectors that are only approximately M-orthogonal (~1e-5 for the
+    top modes of a 1000-mode beam): M-orthogonalize them against the accurate low modes, then
+    Rayleigh-Ritz within their span. Returns ``(lambda (f,), shapes (n, f))``.
+    """
+    near_n = near / np.sqrt(np.einsum("ij,ij->j", near, m @ near))
+    far = far - near_n @ (near_n.T @ (m @ far))
+    m_r = far.T @ (m @ far)
+    k_r = far.T @ (k @ far)
+    lam, z = scipy.linalg.eigh(0.5 * (k_r + k_r.T), 0.5 * (m_r + m_r.T))
+    return lam, far @ z
 
 
 def _sparse_shift(model: StructuralModel) -> float:

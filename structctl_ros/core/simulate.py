@@ -85,6 +85,7 @@ class DiscretePlant(PlantStepper):
         self._zero_w = np.zeros(nw)
         self._state_view = _readonly(self._x)
         self._y_view = _readonly(self._y)
+        self._blocks = _modal_blocks(model.Ad) if ns >= MODAL_BLOCK_MIN_STATES else None
         self.k = 0
         self.reset(x0)
 
@@ -129,7 +130,18 @@ class DiscretePlant(PlantStepper):
         uu = self._vec(u, self._zero_u, "u")
         ww = self._vec(w, self._zero_w, "w")
         nxt = self._x_next
-        np.matmul(self._Ad, self._x, out=nxt)
+        if self._blocks is None:
+            np.matmul(self._Ad, self._x, out=nxt)
+        else:  # decoupled modes: O(ns) instead of the dense O(ns^2) product
+            a11, a12, a21, a22 = self._blocks
+            r = a11.shape[0]
+            eta, etad, tmp = self._x[:r], self._x[r:], self._tmp_x[:r]
+            np.multiply(a11, eta, out=nxt[:r])
+            np.multiply(a12, etad, out=tmp)
+            nxt[:r] += tmp
+            np.multiply(a21, eta, out=nxt[r:])
+            np.multiply(a22, etad, out=tmp)
+            nxt[r:] += tmp
         np.matmul(self._Bd, uu, out=self._tmp_x)
         nxt += self._tmp_x
         np.matmul(self._Ed, ww, out=self._tmp_x)
@@ -138,6 +150,29 @@ class DiscretePlant(PlantStepper):
             raise SimulationError(f"plant step {self.k}: state became non-finite (diverged or non-finite input)")
         self._x[:] = nxt
         self.k += 1
+
+
+#: Below this many states the dense ``Ad @ x`` is as fast as the per-mode update.
+MODAL_BLOCK_MIN_STATES = 64
+
+
+def _modal_blocks(Ad: np.ndarray) -> tuple[np.ndarray, ...] | None:
+    """The four diagonals ``(a11, a12, a21, a22)`` (r,) of ``Ad`` when it is made of
+    decoupled 2x2 modal blocks in the state order ``[eta; eta_dot]``, else None.
+
+    The structure is checked exactly: the per-mode update then gives the same state as
+    the dense product up to the rounding of two-term sums.
+    """
+    ns = Ad.shape[0]
+    if ns % 2:
+        return None
+    r = ns // 2
+    idx = np.arange(r)
+    blocks = (Ad[idx, idx].copy(), Ad[idx, idx + r].copy(), Ad[idx + r, idx].copy(),
+              Ad[idx + r, idx + r].copy())
+    rebuilt = np.zeros_like(Ad)
+    rebuilt[idx, idx], rebuilt[idx, idx + r], rebuilt[idx + r, idx], rebuilt[idx + r, idx + r] = blocks
+    return blocks if np.array_equal(rebuilt, Ad) else None
 
 
 def _signal(value, n_steps: int | None, width: int, field: str) -> np.ndarray | None:
