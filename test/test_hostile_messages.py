@@ -42,9 +42,6 @@ CASES = [("plant_sim", "command", "effort", "actuators"),
          ("controller", "estimate", "position", "states"),
          ("controller", "sensors", "position", "sensors")]
 KINDS = ["non_finite", "wrong_length", "unknown_name", "stale_stamp"]
-# estimator / controller decode without a time reference: a far-future stamp is accepted
-# and then every real sample looks old (needs now_ns in estimator.py / controller.py)
-NO_FUTURE_CHECK = {"estimator", "controller"}
 
 
 @pytest.fixture(scope="module")
@@ -112,13 +109,10 @@ def test_flood_is_dropped_counted_and_loop_runs(suite, node, topic, fld, which, 
     _flood(suite, node, topic, fld, which, kind)
 
 
-# LAST (module order): an accepted far-future stamp makes every later real sample look old,
-# which poisons the shared suite for anything after it
+# LAST (module order): were a far-future stamp accepted, every later real sample would look
+# old and the loop would stop for good -- _flood checks that the node keeps publishing
 @pytest.mark.parametrize("node,topic,fld,which", CASES, ids=[f"{c[0]}-{c[1]}" for c in CASES])
-def test_future_stamp_flood_is_dropped(suite, node, topic, fld, which, request):
-    if node in NO_FUTURE_CHECK:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=f"{node} accepts far-future stamps "
-                                              "(no time reference in its decoder); see report"))
+def test_future_stamp_flood_is_dropped(suite, node, topic, fld, which):
     _flood(suite, node, topic, fld, which, "future_stamp")
 
 

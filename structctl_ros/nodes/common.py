@@ -151,14 +151,17 @@ class ChannelDecoder:
     accepted as positional. A name that is not expected -> ``unknown_name``; a value
     count different from the expected count (or from the name count) ->
     ``wrong_length``; any NaN/inf -> ``non_finite``; a stamp not newer than the last
-    accepted one -> ``stale_stamp``; a stamp later than ``now_ns`` (when given) ->
-    ``future_stamp``.
+    accepted one -> ``stale_stamp``; a stamp later than ``now_ns`` (when given; else
+    ``reference.limit_ns()`` of a shared :class:`StampReference`) -> ``future_stamp``.
+    An accepted stamp advances the ``reference``.
     """
 
-    def __init__(self, names: Sequence[str], *, field: str, counter: DropCounter) -> None:
+    def __init__(self, names: Sequence[str], *, field: str, counter: DropCounter,
+                 reference: "StampReference | None" = None) -> None:
         self.names = tuple(str(n) for n in names)
         self.field = field
         self.counter = counter
+        self.reference = reference
         self._index = {n: i for i, n in enumerate(self.names)}
         self._perm_cache: dict[tuple[str, ...], np.ndarray] = {}
         self.last_stamp_ns: int | None = None
@@ -207,12 +210,66 @@ class ChannelDecoder:
         if self.last_stamp_ns is not None and stamp <= self.last_stamp_ns:
             self.counter.drop("stale_stamp")
             return None
+        if now_ns is None and self.reference is not None:
+            now_ns = self.reference.limit_ns()
         if now_ns is not None and stamp > now_ns:
             self.counter.drop("future_stamp")
             return None
         self.last_stamp_ns = stamp
         self.accepted += 1
+        if self.reference is not None:
+            self.reference.accept(stamp)
         return stamp, values
+
+
+class StampReference:
+    """Time reference of one node's inputs: the latest stamp a message may carry.
+
+    Stamps are sample times ``k dt`` from 0. The reference is the newest of: the last
+    stamp accepted on any of the node's inputs, and the plant's ``/clock`` (lockstep,
+    :meth:`observe_clock`). A stamp is acceptable up to ``reference + max_jump_periods
+    dt``; in real time (``wall_advance``) the bound also grows with the wall time since the
+    last acceptance (so a gap of lost samples never locks the node out). Before anything
+    was accepted or seen (the first message after activation) the bound is
+    ``max_first_ns``; no stamp is ever beyond ``max_first_ns`` (a sample of the run).
+
+    Without it one far-future stamp would be accepted and every real sample after it
+    dropped as stale: the loop would stop for good.
+    """
+
+    def __init__(self, dt_s: float, *, max_jump_periods: int, max_first_ns: int,
+                 wall_advance: bool) -> None:
+        if int(max_jump_periods) < 1:
+            raise ConfigError("max_stamp_jump_periods", f"expected >= 1, got {max_jump_periods}",
+                              source="parameter")
+        if int(max_first_ns) < 0:
+            raise ConfigError("max_first_stamp_s", f"expected >= 0, got {max_first_ns / NS_PER_S}",
+                              source="parameter")
+        self.jump_ns = int(round(int(max_jump_periods) * dt_s * NS_PER_S))
+        self.max_first_ns = int(max_first_ns)
+        self.wall_advance = bool(wall_advance)
+        self.reset()
+
+    def reset(self) -> None:
+        self.ref_ns: int | None = None
+        self._ref_wall_ns = 0
+
+    def observe_clock(self, ns: int) -> None:
+        """The plant's ``/clock`` (its current sample stamp)."""
+        if ns <= self.max_first_ns and (self.ref_ns is None or ns > self.ref_ns):
+            self.ref_ns, self._ref_wall_ns = int(ns), time.monotonic_ns()
+
+    def accept(self, ns: int) -> None:
+        if self.ref_ns is None or ns > self.ref_ns:
+            self.ref_ns, self._ref_wall_ns = int(ns), time.monotonic_ns()
+
+    def limit_ns(self) -> int:
+        if self.ref_ns is None:
+            return self.max_first_ns
+        limit = self.ref_ns + self.jump_ns
+        if self.wall_advance:
+            limit += time.monotonic_ns() - self._ref_wall_ns
+        return min(limit, self.max_first_ns)
 
 
 class JointStateEncoder:
@@ -339,6 +396,15 @@ COMMON_PARAMETERS = (
               "opt-in CPU list of the hot loop thread, e.g. '1' or '0,1'; empty = any "
               "(default from env STRUCTCTL_CPU_AFFINITY)"),
     ParamSpec("spin_margin_us", 50, "periodic tick: busy-wait this long before each deadline"),
+)
+
+
+# parameters of nodes that check input stamps against a StampReference
+STAMP_PARAMETERS = (
+    ParamSpec("max_stamp_jump_periods", 50, "input stamps may lead the newest accepted stamp (or "
+                                            "/clock) by at most this many samples (else future_stamp)"),
+    ParamSpec("max_first_stamp_s", 0.0, "latest stamp accepted first after activation (no /clock "
+                                        "seen yet) and ever; 0 = the config's duration"),
 )
 
 
@@ -679,6 +745,32 @@ class StructNode(LifecycleNode):
         timer = self.create_timer(period_s, callback)
         self._entities.append(timer)
         return timer
+
+    def locked(self, callback: Callable) -> Callable:
+        """``callback`` run under :attr:`hot_loop` ``.lock`` (executor-side callbacks that
+        touch state the hot loop's callbacks touch too)."""
+        def run(*args, **kwargs):
+            with self.hot_loop.lock:
+                return callback(*args, **kwargs)
+        return run
+
+    def make_stamp_reference(self, scenario) -> "StampReference":
+        """The :class:`StampReference` of this node's inputs (parameters
+        :data:`STAMP_PARAMETERS`); in lockstep it follows the plant's ``/clock``."""
+        from rosgraph_msgs.msg import Clock
+
+        first_s = float(self.p("max_first_stamp_s"))
+        if not (math.isfinite(first_s) and first_s >= 0):
+            raise ConfigError("max_first_stamp_s", f"expected >= 0, got {first_s}", source="parameter")
+        duration_ns = sample_stamp_ns(scenario.n_steps, scenario.dt_s)
+        lockstep = bool(self.p("lockstep"))
+        ref = StampReference(scenario.dt_s, max_jump_periods=int(self.p("max_stamp_jump_periods")),
+                             max_first_ns=int(round(first_s * NS_PER_S)) if first_s > 0 else duration_ns,
+                             wall_advance=not lockstep)
+        if lockstep:
+            self.make_subscription(Clock, "/clock", lambda msg: ref.observe_clock(stamp_to_ns(msg.clock)),
+                                   clock_qos(), hot=True)
+        return ref
 
     def _destroy_entities(self) -> None:
         from rclpy.publisher import Publisher

@@ -9,7 +9,8 @@ saturation(law.update(t_k, signal_k))`` (the same composition as
 ``core.closed_loop.runtime_for``) is published on ``command`` (JointState effort, stamp
 of the answered measurement) and mirrored on ``command_array_topic`` (Float64MultiArray;
 empty = off). A failed update (exception or non-finite command) publishes a zero
-command, is counted (``update_failures``) and reported in diagnostics.
+command, is counted (``update_failures``) and reported in diagnostics. Input stamps are
+checked against the node's ``StampReference`` (``common``; far-future -> ``future_stamp``).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from std_msgs.msg import Float64MultiArray
 
 from structctl_ros.core.errors import ConfigError
 
-from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, LoopTiming, ParamSpec, StructNode,
+from .common import (NS_PER_S, STAMP_PARAMETERS, ChannelDecoder, JointStateEncoder, LoopTiming, ParamSpec, StructNode,
                      check_rate, load_design_param, load_scenario_param, main as node_main)
 
 
@@ -37,6 +38,7 @@ class ControllerNode(StructNode):
         ParamSpec("law", "", "control law of the design (lqr, imsc, output_feedback, pole_placement); "
                              "empty = the design's default; settable at run time"),
         ParamSpec("command_array_topic", "", "std_msgs/Float64MultiArray mirror of the command (empty = off)"),
+        *STAMP_PARAMETERS,
     )
 
     def __init__(self, **kwargs) -> None:
@@ -63,9 +65,10 @@ class ControllerNode(StructNode):
         names_u = [a.name for a in sc.actuators]
         names_y = [s.name for s in sc.sensors]
         state_names = list(design.state_names) or [f"x{i}" for i in range(design.n_design_states)]
+        self.stamp_ref = self.make_stamp_reference(sc)  # estimate and sensors: one sample clock
         self.decoders = {
-            "state": ChannelDecoder(state_names, field="position", counter=self.drops),
-            "output": ChannelDecoder(names_y, field="position", counter=self.drops),
+            "state": ChannelDecoder(state_names, field="position", counter=self.drops, reference=self.stamp_ref),
+            "output": ChannelDecoder(names_y, field="position", counter=self.drops, reference=self.stamp_ref),
         }
         self.encoder = JointStateEncoder(names_u, field="effort")
         self.zero_u = np.zeros(len(names_u))
@@ -83,6 +86,7 @@ class ControllerNode(StructNode):
         self._reset()
 
     def _reset(self) -> None:
+        self.stamp_ref.reset()
         for dec in self.decoders.values():
             dec.reset()
         self.last_answered = -1

@@ -7,6 +7,10 @@ and ``xhat_k`` is published on ``estimate`` with the same stamp. With
 ``applied_topic: ""`` (hardware without force sensing) the last command seen on
 ``command_topic`` is used as ``u_{k-1}`` instead.
 
+Input stamps are checked against the node's ``StampReference`` (``common``): a stamp
+beyond the newest accepted one (or ``/clock`` in lockstep) by more than
+``max_stamp_jump_periods`` samples is dropped as ``future_stamp``.
+
 If the estimator exposes ``innovation`` (p,) and ``innovation_covariance`` (p, p), the
 normalized innovation squared (NIS) is tracked; otherwise it is skipped. A failed update
 (exception or non-finite estimate) publishes a zero estimate (so the state-feedback
@@ -21,8 +25,8 @@ from sensor_msgs.msg import JointState
 
 from structctl_ros.core.errors import ConfigError
 
-from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, LoopTiming, ParamSpec, RingStats,
-                     StructNode, check_rate, load_design_param, load_scenario_param,
+from .common import (NS_PER_S, STAMP_PARAMETERS, ChannelDecoder, JointStateEncoder, LoopTiming,
+                     ParamSpec, RingStats, StructNode, check_rate, load_design_param, load_scenario_param,
                      main as node_main)
 
 
@@ -34,6 +38,7 @@ class EstimatorNode(StructNode):
                    "publishes the estimate xhat_k with the same stamp.")
     PARAMETERS = (
         ParamSpec("pair_buffer", 64, "max. unpaired samples kept per topic (oldest evicted, counted)"),
+        *STAMP_PARAMETERS,
     )
 
     def configure_node(self) -> None:
@@ -57,8 +62,9 @@ class EstimatorNode(StructNode):
         if len(state_names) != est.n_states:
             raise ConfigError("design_file", f"design has {len(state_names)} state names for "
                               f"{est.n_states} estimator states", source="parameter")
-        self.y_decoder = ChannelDecoder(names_y, field="position", counter=self.drops)
-        self.u_decoder = ChannelDecoder(names_u, field="effort", counter=self.drops)
+        self.stamp_ref = self.make_stamp_reference(sc)  # sensors and force share one sample clock
+        self.y_decoder = ChannelDecoder(names_y, field="position", counter=self.drops, reference=self.stamp_ref)
+        self.u_decoder = ChannelDecoder(names_u, field="effort", counter=self.drops, reference=self.stamp_ref)
         self.encoder = JointStateEncoder(state_names, field="position")
         self.pub = self.make_publisher(JointState, str(self.p("estimate_topic")))
         applied = str(self.p("applied_topic"))
@@ -75,6 +81,7 @@ class EstimatorNode(StructNode):
 
     def _reset(self) -> None:
         self.est.reset()
+        self.stamp_ref.reset()
         self.y_decoder.reset()
         self.u_decoder.reset()
         self.pending_y: dict[int, np.ndarray] = {}
