@@ -4,15 +4,19 @@ Transitions
 -----------
 configure   read and validate parameters, open the bag (FAILURE + logged reason
             on bad parameters or an unusable ``bag_dir``)
-activate    subscribe (raw CDR bytes) to the wanted topics; re-discover them every
-            ``discovery_period_s`` when ``topics`` is empty (= all topics)
-deactivate  unsubscribe, flush the open chunk
+activate    subscribe (raw CDR bytes) at once to every typed topic (``NAME:TYPE``) and
+            announce the recorder on ``ready_topic``; untyped wanted topics are
+            (re-)discovered every ``discovery_period_s`` (``topics`` empty = all topics)
+deactivate  take what is still queued (nothing received is lost), unsubscribe, flush
 cleanup     close the bag (summary, ``metadata.yaml``)
 shutdown    close the bag if still open
 
 Parameters
 ----------
-topics : string[]            topics to record; empty = every discovered topic
+topics : string[]            topics to record; empty = every discovered topic. An entry
+                             ``NAME:pkg/msg/Type`` is subscribed at activation (before any
+                             publisher exists: nothing is missed from its first message);
+                             a bare ``NAME`` is subscribed once discovered
 exclude_topics : string[]    never recorded (default ``/rosout``, ``/parameter_events``)
 bag_dir : string             default ``bags/<run_name or UTC timestamp>``
 run_name : string            names the default bag directory
@@ -23,8 +27,18 @@ chunk_size_bytes : int       MCAP chunk size; each finished chunk is flushed to 
 queue_depth : int            subscription history depth (keep_last)
 discovery_period_s : float   topic re-discovery period
 stats_period_s : float       period of the ``~/stats`` JSON publication
+ready_topic : string         latched std_msgs/String: the recorder's name once its typed
+                             subscriptions exist (a plant with ``wait_for: recorder`` starts
+                             only then); empty (default) = no announcement
 
-Per-topic counts are published as JSON (std_msgs/String) on ``~/stats``.
+Per-topic counts are published as JSON (std_msgs/String) on ``~/stats`` (latched, so a
+late reader still gets the final counts).
+
+Ingest: the subscriptions live on a :class:`~structctl_ros.nodes.common.HotLoop` (own thread,
+raw wait set, every ready subscription drained per wake); lifecycle and parameter services
+and the timers stay on the executor. Typed subscriptions are created in list order: put the
+topics whose readers the publishers count (``sensors``, ``applied``, ``command``) last, so a
+publisher that sees the recorder on them has already matched the earlier ones.
 """
 from __future__ import annotations
 
@@ -52,6 +66,7 @@ class RecorderConfig:
     """Validated recorder parameters."""
 
     topics: tuple[str, ...]
+    typed_topics: tuple[tuple[str, str], ...]
     exclude_topics: tuple[str, ...]
     bag_dir: Path
     compression: str
@@ -61,6 +76,7 @@ class RecorderConfig:
     queue_depth: int
     discovery_period_s: float
     stats_period_s: float
+    ready_topic: str = ""
 
 
 PARAMETER_DEFAULTS: dict[str, Any] = {
@@ -75,6 +91,7 @@ PARAMETER_DEFAULTS: dict[str, Any] = {
     "queue_depth": 1000,
     "discovery_period_s": 1.0,
     "stats_period_s": 1.0,
+    "ready_topic": "",
 }
 
 
@@ -113,7 +130,7 @@ def validate_parameters(raw: dict[str, Any]) -> RecorderConfig:
     if compression not in COMPRESSIONS:
         raise ConfigError("compression", f"expected one of {', '.join(COMPRESSIONS)}, "
                           f"got {describe(compression)}", source="parameter")
-    for key in ("bag_dir", "run_name"):
+    for key in ("bag_dir", "run_name", "ready_topic"):
         if not isinstance(raw[key], str):
             raise ConfigError(key, f"expected a string, got {describe(raw[key])}",
                               source="parameter")
@@ -121,8 +138,10 @@ def validate_parameters(raw: dict[str, Any]) -> RecorderConfig:
     if bag_dir.exists() and (not bag_dir.is_dir() or any(bag_dir.iterdir())):
         raise ConfigError("bag_dir", f"expected a new or empty directory, '{bag_dir}' "
                           "exists with content", source="parameter")
+    untyped, typed = split_topics(_names(raw, "topics"))
     return RecorderConfig(
-        topics=_names(raw, "topics"),
+        topics=untyped,
+        typed_topics=typed,
         exclude_topics=_names(raw, "exclude_topics"),
         bag_dir=bag_dir,
         compression=compression,
@@ -132,7 +151,23 @@ def validate_parameters(raw: dict[str, Any]) -> RecorderConfig:
         queue_depth=_number(raw, "queue_depth", int, minimum=1),
         discovery_period_s=_number(raw, "discovery_period_s", float, minimum=0.01),
         stats_period_s=_number(raw, "stats_period_s", float, minimum=0.01),
+        ready_topic=raw["ready_topic"],
     )
+
+
+def split_topics(entries: Sequence[str]) -> tuple[tuple[str, ...], tuple[tuple[str, str], ...]]:
+    """``topics`` entries -> (bare names, ``(name, pkg/msg/Type)`` pairs in order)."""
+    bare, typed = [], []
+    for entry in entries:
+        name, sep, msg_type = entry.partition(":")
+        if not sep:
+            bare.append(entry)
+        elif not name or msg_type.count("/") != 2:
+            raise ConfigError("topics", f"expected NAME or NAME:pkg/msg/Type, got {entry!r}",
+                              source="parameter")
+        else:
+            typed.append((name, msg_type))
+    return tuple(bare), tuple(typed)
 
 
 def header_stamp_ns(data: bytes) -> int:
@@ -158,6 +193,8 @@ from rclpy.qos import (  # noqa: E402
 )
 from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
+
+from structctl_ros.nodes.common import HotLoop, latched_qos  # noqa: E402
 
 
 def _rmw_time(duration: Any) -> tuple[int, int]:
@@ -211,6 +248,19 @@ def _has_header(cls: Any) -> bool:
     return bool(fields) and fields[0] == ("header", "std_msgs/Header")
 
 
+class _RawHotLoop(HotLoop):
+    """:class:`HotLoop` whose subscriptions deliver raw CDR bytes.
+
+    ``HotLoop.subscribe`` has no ``raw`` switch (requested upstream: ``subscribe(...,
+    raw=False)``); this is the only difference.
+    """
+
+    def subscribe(self, msg_type, topic: str, callback, qos):
+        sub = self.helper.create_subscription(msg_type, topic, callback, qos, raw=True)
+        self._subs.append((sub, callback))
+        return sub
+
+
 class RecorderNode(LifecycleNode):
     """Lifecycle node recording topics to a bag (see module docstring)."""
 
@@ -221,12 +271,17 @@ class RecorderNode(LifecycleNode):
             self.declare_parameter(key, default, dynamic)
         self.config: RecorderConfig | None = None
         self.writer: BagWriter | None = None
+        self.hot_loop = _RawHotLoop(self)
+        self._typed: list[tuple[str, Any, str]] = []
         self._subs: dict[str, Any] = {}
+        self._types: dict[str, str] = {}
+        self._registered: set[str] = set()
         self._stamped: dict[str, bool] = {}
         self._skipped: set[str] = set()
         self._errors = 0
         self._timers: list[Any] = []
         self._stats_pub: Any = None
+        self._ready_pub: Any = None
         self._active = False
 
     # ------------------------------------------------------------- parameters
@@ -241,6 +296,8 @@ class RecorderNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             self.config = validate_parameters(self._raw_parameters())
+            typed = [(self.resolve_topic_name(n), message_class(t), t)
+                     for n, t in self.config.typed_topics]
             self.writer = BagWriter(
                 self.config.bag_dir,
                 compression=self.config.compression,
@@ -253,18 +310,28 @@ class RecorderNode(LifecycleNode):
             self.get_logger().error(f"configure failed: {exc}")
             self.config = None
             return TransitionCallbackReturn.FAILURE
-        self._stats_pub = self.create_publisher(String, "~/stats", 10)
+        self._typed = typed
+        self._stats_pub = self.create_publisher(String, "~/stats", latched_qos())
+        if self.config.ready_topic:
+            self._ready_pub = self.create_publisher(String, self.config.ready_topic, latched_qos())
         self.get_logger().info(f"recording into {self.config.bag_dir}")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         assert self.config is not None
         self._active = True
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.queue_depth,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        for name, cls, msg_type in self._typed:
+            self._add_subscription(name, cls, msg_type, qos)
+        self.hot_loop.start()
+        if self._ready_pub is not None:
+            self._ready_pub.publish(String(data=self.get_name()))
         self.discover()
-        self._timers = [
-            self.create_timer(self.config.discovery_period_s, self.discover),
-            self.create_timer(self.config.stats_period_s, self.publish_stats),
-        ]
+        self._timers = [self.create_timer(self.config.stats_period_s, self.publish_stats)]
+        if self.config.topics or not self._typed:
+            self._timers.append(self.create_timer(self.config.discovery_period_s, self.discover))
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -274,9 +341,10 @@ class RecorderNode(LifecycleNode):
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.close_bag()
-        if self._stats_pub is not None:
-            self.destroy_publisher(self._stats_pub)
-            self._stats_pub = None
+        for pub in (self._stats_pub, self._ready_pub):
+            if pub is not None:
+                self.destroy_publisher(pub)
+        self._stats_pub = self._ready_pub = None
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -289,17 +357,35 @@ class RecorderNode(LifecycleNode):
         self.close_bag()
         return TransitionCallbackReturn.SUCCESS
 
+    def destroy_node(self) -> None:
+        self.hot_loop.destroy()
+        super().destroy_node()
+
     # ---------------------------------------------------------------- recording
     def _stop_recording(self) -> None:
+        """Stop the hot loop, take every message still queued, unsubscribe, flush."""
         self._active = False
         for timer in self._timers:
             self.destroy_timer(timer)
         self._timers = []
+        self.hot_loop.stop()
+        self.drain()
         for sub in self._subs.values():
-            self.destroy_subscription(sub)
+            self.hot_loop.unsubscribe(sub)
         self._subs = {}
         if self.writer is not None:
+            for name, _, msg_type in self._typed:
+                self._register(name, msg_type)  # a silent typed topic is listed with 0 messages
             self.writer.flush()
+
+    def drain(self) -> int:
+        """Take every queued message of every subscription (hot loop stopped); returns the count."""
+        taken = 0
+        for sub in list(self._subs.values()):
+            callback = functools.partial(self._on_message, sub.topic_name)
+            while self.hot_loop._take(sub, callback):  # noqa: SLF001 - same take as the loop
+                taken += 1
+        return taken
 
     def close_bag(self) -> None:
         """Finish the bag (summary, metadata.yaml). Needs no running ROS context."""
@@ -317,27 +403,33 @@ class RecorderNode(LifecycleNode):
         if own or name in self.config.exclude_topics:
             return False
         if not self.config.topics:
-            return True
+            return not self._typed
         return name in {self.resolve_topic_name(t) for t in self.config.topics}
 
     def discover(self) -> None:
-        """Subscribe to every wanted topic that has appeared since the last call."""
+        """Subscribe to every wanted untyped topic that has appeared since the last call."""
         if not self._active or self.writer is None:
             return
+        new = []
         for name, types in self.get_topic_names_and_types():
             if name in self._subs or name in self._skipped or not self._wanted(name):
                 continue
             pubs = self.get_publishers_info_by_topic(name)
-            if not pubs:
-                continue
-            self._subscribe(name, types[0], pubs)
+            if pubs:
+                new.append((name, types[0], pubs))
+        if not new:
+            return
+        self.hot_loop.stop()  # its wait set is sized at start: restart with the new subscriptions
+        try:
+            for name, msg_type, pubs in new:
+                self._subscribe_discovered(name, msg_type, pubs)
+        finally:
+            self.hot_loop.start()
 
-    def _subscribe(self, name: str, msg_type: str, pubs: Sequence[Any]) -> None:
+    def _subscribe_discovered(self, name: str, msg_type: str, pubs: Sequence[Any]) -> None:
         assert self.config is not None and self.writer is not None
         try:
             cls = message_class(msg_type)
-            offered = [qos_to_bag(p.qos_profile) for p in pubs]
-            self.writer.add_topic(name, msg_type, qos_profiles=offered)
         except StructCtlError as exc:
             self.get_logger().warning(f"not recording '{name}': {exc}")
             self._skipped.add(name)
@@ -354,11 +446,23 @@ class RecorderNode(LifecycleNode):
                 DurabilityPolicy.TRANSIENT_LOCAL if all_latched else DurabilityPolicy.VOLATILE
             ),
         )
+        self._add_subscription(name, cls, msg_type, qos)
+
+    def _add_subscription(self, name: str, cls: Any, msg_type: str, qos: QoSProfile) -> None:
         self._stamped[name] = _has_header(cls)
-        self._subs[name] = self.create_subscription(
-            cls, name, functools.partial(self._on_message, name), qos, raw=True
-        )
+        self._types[name] = msg_type
+        self._subs[name] = self.hot_loop.subscribe(
+            cls, name, functools.partial(self._on_message, name), qos)
         self.get_logger().info(f"recording '{name}' ({msg_type})")
+
+    def _register(self, name: str, msg_type: str, pubs: Sequence[Any] | None = None) -> None:
+        """Add the topic to the bag once, with the publishers' offered QoS."""
+        if name in self._registered or self.writer is None:
+            return
+        if pubs is None:
+            pubs = self.get_publishers_info_by_topic(name)
+        self.writer.add_topic(name, msg_type, qos_profiles=[qos_to_bag(p.qos_profile) for p in pubs])
+        self._registered.add(name)
 
     def _on_message(self, topic: str, data: bytes) -> None:
         if self.writer is None:
@@ -366,6 +470,8 @@ class RecorderNode(LifecycleNode):
         now = self.get_clock().now().nanoseconds
         stamp = header_stamp_ns(data) if self._stamped.get(topic) else 0
         try:
+            if topic not in self._registered:  # its first message
+                self._register(topic, self._types[topic])
             self.writer.write(topic, data, log_time_ns=now, publish_time_ns=stamp or now)
         except (StructCtlError, OSError) as exc:
             self._errors += 1
@@ -374,7 +480,8 @@ class RecorderNode(LifecycleNode):
     # -------------------------------------------------------------------- stats
     def counts(self) -> dict[str, int]:
         """Messages recorded per topic so far."""
-        return dict(self.writer.counts) if self.writer is not None else {}
+        with self.hot_loop.lock:
+            return dict(self.writer.counts) if self.writer is not None else {}
 
     def stats(self) -> dict[str, Any]:
         counts = self.counts()
