@@ -174,3 +174,39 @@ def test_supervisor_ignores_and_counts_hostile_diagnostics(tmp_path, ros_domain)
         assert d.alive("supervisor")
     finally:
         d.close()
+
+
+def _stamped(ns: int) -> JointState:
+    msg = JointState(name=["a"], position=[0.0])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, NS)
+    return msg
+
+
+def test_stamp_reference_rules(monkeypatch):
+    """Unit rules of the decoders' time base (no ROS graph): first stamp <= max_first, then
+    <= newest accepted / clock + max_jump dt; in real time the bound grows with wall time,
+    so a gap of lost samples does not lock the node out."""
+    from structctl_ros.nodes import common
+
+    dt = 0.001
+    wall = [0]
+    monkeypatch.setattr(common.time, "monotonic_ns", lambda: wall[0])
+    for wall_advance in (False, True):
+        ref = common.StampReference(dt, max_jump_periods=50, max_first_ns=10 * NS, wall_advance=wall_advance)
+        drops = common.DropCounter()
+        dec = common.ChannelDecoder(["a"], field="position", counter=drops, reference=ref)
+        assert dec.decode(_stamped(11 * NS)) is None            # beyond the run: never
+        assert dec.decode(_stamped(5 * NS)) is not None         # first after activation
+        assert dec.decode(_stamped(5 * NS + 51 * NS // 1000)) is None   # > 50 samples ahead
+        assert dec.decode(_stamped(5 * NS + 50 * NS // 1000)) is not None
+        assert drops.counts["future_stamp"] == 2
+        # gap of 200 samples (lost messages): only real time recovers, as wall time passes
+        wall[0] += 200 * NS // 1000
+        got = dec.decode(_stamped(5 * NS + 250 * NS // 1000))
+        assert (got is not None) == wall_advance
+        # lockstep: /clock advances the reference
+        ref.observe_clock(6 * NS)
+        assert dec.decode(_stamped(6 * NS + 10 * NS // 1000)) is not None
+        ref.reset()
+        dec.reset()
+        assert ref.limit_ns() == 10 * NS

@@ -27,7 +27,10 @@ When the plant publishes ``plant_done`` the supervisor disarms (reason ``plant d
 diagnostics level OK): the end of the run is not a stale-topic fault.
 
 Data topics are subscribed BEST_EFFORT, depth 10: a watchdog must never exert
-back-pressure on the control loop, and a sample it misses does not matter.
+back-pressure on the control loop, and a sample it misses does not matter. They are served
+by the node's hot loop thread (``common.HotLoop``, while active), not the rclpy executor (at
+1 kHz that dispatch cost ~28 % of a core); every executor-side callback (poll tick,
+services, /diagnostics, futures) runs under ``hot_loop.lock``.
 
 ``/diagnostics``: the supervisor ignores any array that contains its own status (its own
 aggregated output, so no feedback loop) and re-publishes one array with its own status
@@ -113,7 +116,7 @@ class SupervisorNode(StructNode):
         super().__init__(**kwargs)
         self.sm: SupervisorStateMachine | None = None
         self._clients: list[Any] = []
-        self._srv = [self.create_service(Trigger, f"~/{name}", getattr(self, f"_srv_{name}"))
+        self._srv = [self.create_service(Trigger, f"~/{name}", self.locked(getattr(self, f"_srv_{name}")))
                      for name in ("arm", "disarm", "safe_mode")]
 
     # ---- configuration -------------------------------------------------------------
@@ -207,14 +210,18 @@ class SupervisorNode(StructNode):
         self.set_params = self._client(SetParameters, f"{controller}/set_parameters")
 
         qos = sensor_qos(10, "best_effort")
-        self.make_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, diagnostics_qos())
+        # executor-side callbacks take the hot loop's lock: the data callbacks (hot loop
+        # thread) share the watchdog and the state machine with them
+        self.make_subscription(DiagnosticArray, "/diagnostics", self.locked(self._on_diagnostics),
+                               diagnostics_qos())
         self.recorder_stats: dict[str, Any] = {}
         if recorder:
-            self.make_subscription(String, f"{recorder}/stats", self._on_recorder_stats, 10)
+            self.make_subscription(String, f"{recorder}/stats", self.locked(self._on_recorder_stats), 10)
         subscribed = set(topics) | set(checks) | {"sensors"}
         for key in sorted(subscribed):
             topic = str(self.p("truth_topic" if key == "truth" else f"{key}_topic"))
-            self.make_subscription(JointState, topic, lambda msg, key=key: self._on_data(key, msg), qos)
+            self.make_subscription(JointState, topic, lambda msg, key=key: self._on_data(key, msg), qos,
+                                   hot=True)  # per-sample data: the hot loop thread, not the executor
         names = {"sensors": [x.name for x in sc.sensors], "command": [a.name for a in sc.actuators],
                  "applied": [a.name for a in sc.actuators], "truth": list(sc.discrete.state_names),
                  "estimate": list(self.design.state_names)
@@ -226,7 +233,7 @@ class SupervisorNode(StructNode):
         self.zero_encoder = JointStateEncoder([a.name for a in sc.actuators], field="effort")
         self.zero_u = np.zeros(len(sc.actuators))
         self.pub_command = self.make_publisher(JointState, str(self.p("command_topic")))
-        self.make_subscription(Bool, str(self.p("done_topic")), self._on_done, latched_qos())
+        self.make_subscription(Bool, str(self.p("done_topic")), self.locked(self._on_done), latched_qos())
 
     def _watch_topics(self, nodes: list[str]) -> list[str]:
         raw = str(self.p("watch_topics")).strip()
@@ -252,7 +259,7 @@ class SupervisorNode(StructNode):
 
     def activate_node(self) -> None:
         self.watchdog.reset(_now())
-        self.make_timer(self.poll_s, self._tick)
+        self.make_timer(self.poll_s, self.locked(self._tick))
         if bool(self.p("auto_arm")):
             ok, reason = self._arm("auto_arm")
             if not ok:
@@ -453,7 +460,7 @@ class SupervisorNode(StructNode):
                 continue
             future = client.call_async(GetState.Request())
             self._pending_state[node] = (future, t)
-            future.add_done_callback(lambda fut, node=node: self._on_get_state(node, fut))
+            future.add_done_callback(self.locked(lambda fut, node=node: self._on_get_state(node, fut)))
 
     def _on_get_state(self, node: str, future) -> None:
         if self._pending_state.get(node, (None,))[0] is not future:
@@ -490,7 +497,7 @@ class SupervisorNode(StructNode):
         request.transition.id = TRANSITION_IDS[transition]
         future = client.call_async(request)
         self._pending_change = (node, transition, future, _now())
-        future.add_done_callback(lambda fut: self._on_change_state(node, transition, fut))
+        future.add_done_callback(self.locked(lambda fut: self._on_change_state(node, transition, fut)))
 
     def _targets(self) -> dict[str, str]:
         """The state machine's targets plus the recorder's (first up, last down)."""
@@ -571,7 +578,7 @@ class SupervisorNode(StructNode):
         value = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=want)
         future = self.set_params.call_async(SetParameters.Request(parameters=[Parameter(name="law", value=value)]))
         self._pending_param = (want, future, t)
-        future.add_done_callback(lambda fut: self._on_set_law(want, fut))
+        future.add_done_callback(self.locked(lambda fut: self._on_set_law(want, fut)))
 
     def _on_set_law(self, want: str, future) -> None:
         self._pending_param = None
@@ -651,6 +658,10 @@ class SupervisorNode(StructNode):
         return out
 
     def publish_diagnostics(self) -> None:
+        with self.hot_loop.lock:
+            self._publish_diagnostics()
+
+    def _publish_diagnostics(self) -> None:
         level, message = self.status()
         own = DiagnosticStatus(level=bytes([level]), name=self.get_fully_qualified_name(),
                                message=message, hardware_id="structctl_ros")
