@@ -7,7 +7,12 @@ Steps: load the scenario; load ``--design`` or design in-process from the config
 ``plant_sim`` as separate processes (own process groups) and then the ``supervisor``
 (``--autostart``), which configures and activates them in that order, watches them and
 disarms when the plant is done (``--no-supervisor``: the nodes ``--autostart``
-themselves, nobody watches). ``ROS_DOMAIN_ID``: ``--domain-id``, else the environment's,
+themselves, nobody watches; ``--composed``: estimator and controller share one process,
+``structctl_ros.nodes.composed``, still managed by their own names). With ``--bag`` the
+recorder subscribes at activation to the suite's resolved topics (:func:`recorded_topics`)
+and the plant starts only after the recorder announced itself ready, so the bag holds every
+message from sample 0; before stopping, the run waits until the recorder reports as many
+messages per topic as the nodes published (:func:`published_counts`). ``ROS_DOMAIN_ID``: ``--domain-id``, else the environment's,
 else a fresh one; discovery stays on localhost unless ``ROS_AUTOMATIC_DISCOVERY_RANGE``
 is set (see docs/networking.md). Wait for the plant's ``trace.npz`` (and, supervised,
 for the disarm); stop everything (supervisor first, recorder last; SIGINT, SIGTERM,
@@ -40,8 +45,10 @@ NODES = ("estimator", "controller", "plant_sim")
 SUPERVISOR = "supervisor"
 RECORDER = "recorder"
 STALE_WALL_S = 1.0   # default freshness limit of the supervisor: max(100 periods, 1 s)
-RECORDED_TOPICS = ("/sensors", "/applied", "/command", "/estimate", "/truth", "/clock", "/diagnostics",
-                   "/plant_done")
+COMPOSED = "composed"          # estimator + controller in one process
+COMPOSED_NODES = ("estimator", "controller")
+READY_TOPIC = "/structctl/ready"
+JOINT_STATE = "sensor_msgs/msg/JointState"
 
 
 # --------------------------------------------------------------------------------------
@@ -62,6 +69,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=0.0, help="wall-time limit in s (default: estimated)")
     p.add_argument("--no-estimator", action="store_true",
                    help="do not start the estimator (direct output feedback laws only)")
+    p.add_argument("--composed", action="store_true",
+                   help="run estimator and controller in one process (structctl_ros.nodes.composed)")
     p.add_argument("--no-supervisor", action="store_true",
                    help="no supervisor: the nodes configure+activate themselves (--autostart) and "
                         "nobody watches them")
@@ -96,6 +105,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--law", f"law {law!r} needs the state estimate but the estimator is off",
                           source="argument")
     nodes = [n for n in NODES if use_estimator or n != "estimator"]
+    if args.composed and not use_estimator:
+        raise ConfigError("--composed", "needs the estimator (it composes estimator + controller)",
+                          source="argument")
     supervised = not args.no_supervisor
     supervisor = supervisor_params(scenario.dt_s, stale_after_periods=args.stale_after_periods,
                                    displacement_limit_m=args.displacement_limit,
@@ -108,17 +120,24 @@ def run(args: argparse.Namespace) -> int:
     timeout = args.timeout or _default_timeout(n_steps, scenario.dt_s, args.lockstep)
     procs = {}
     try:
-        order = ([RECORDER] if args.bag else []) + nodes + ([SUPERVISOR] if supervised else [])
-        for node in order:
-            autostart = node == SUPERVISOR or (not supervised and node != RECORDER)
-            procs[node] = start_node(node, params_file, run_dir, env, autostart=autostart)
+        for proc_name in process_order(nodes, bag=bool(args.bag), supervised=supervised,
+                                       composed=args.composed):
+            autostart = proc_name == SUPERVISOR or (not supervised and proc_name != RECORDER)
+            procs[proc_name] = start_node(proc_name, params_file, run_dir, env, autostart=autostart)
         outcome = wait_for_done(procs, run_dir, timeout)
         if supervised and outcome["done"]:
             wait_for_disarm(procs, run_dir, nodes, timeout_s=30.0)
         if args.bag and outcome["done"]:
-            outcome["bag_samples"] = drain_recorder(env, n_steps, timeout_s=30.0)
+            # unsupervised nodes write their counts only when stopped: then the plant's
+            # counts are awaited here and the recorder drains the rest when stopped last
+            topics = recorded_topics(params_file)
+            expected = published_counts(run_dir, topics)
+            outcome["bag_expected"] = expected
+            outcome["bag_counts"] = drain_recorder(env, expected, timeout_s=30.0)
     finally:
         exit_codes = stop_processes(procs)
+    if COMPOSED in exit_codes:   # one process, two nodes: its exit code is theirs
+        exit_codes.update({n: exit_codes[COMPOSED] for n in COMPOSED_NODES})
     summary = summarize(scenario, design, law, run_dir, nodes, n_steps, outcome, exit_codes,
                         lockstep=args.lockstep, domain_id=env["ROS_DOMAIN_ID"], supervised=supervised)
     if args.plot and summary.get("trace"):
@@ -206,7 +225,7 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
 
     common = {"config_file": str(config), "design_file": str(design), "run_dir": str(run_dir),
               "lockstep": bool(lockstep)}
-    waiting = ",".join(n for n in nodes if n != "plant_sim")
+    waiting = ",".join([n for n in nodes if n != "plant_sim"] + ([RECORDER] if bag_dir else []))
     applied_readers = int("estimator" in nodes) + int(bool(bag_dir))
     readers = 1 + int(bool(bag_dir))   # the next node (+ the recorder) must hear every output
     params = {
@@ -216,16 +235,73 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
         "controller": {"ros__parameters": common | {"law": law, "min_output_subscribers": readers}},
         "estimator": {"ros__parameters": common | {"min_output_subscribers": readers}},
     }
-    if bag_dir:
-        params[RECORDER] = {"ros__parameters": {"bag_dir": str(Path(bag_dir).resolve()),
-                                                "topics": list(RECORDED_TOPICS)}}
     if supervisor is not None:
         params[SUPERVISOR] = {"ros__parameters": common | {"managed_nodes": list(nodes)} | supervisor
                               | ({"recorder_node": RECORDER} if bag_dir else {})}
     for node, values in (extra or {}).items():
         params.setdefault(node, {"ros__parameters": dict(common)})["ros__parameters"].update(values)
+    if bag_dir:
+        recorder = {"bag_dir": str(Path(bag_dir).resolve()), "ready_topic": READY_TOPIC,
+                    "topics": [f"{name}:{msg_type}" for name, msg_type in
+                               suite_topics(params, nodes, lockstep=lockstep).values()]}
+        params[RECORDER] = {"ros__parameters": recorder | params.get(RECORDER, {}).get("ros__parameters", {})}
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     return path
+
+
+def _resolve(name: str) -> str:
+    """Topic name of a node in the root namespace (the suite's nodes run there)."""
+    return name if name.startswith("/") else "/" + name
+
+
+def suite_topics(params: dict, nodes: list[str], *, lockstep: bool) -> dict[str, tuple[str, str]]:
+    """The suite's topics as ``key -> (resolved name, type)``, in subscription order.
+
+    Order matters (see ``nodes.recorder``): the topics whose readers the publishers count
+    before they start -- ``estimate``, ``command``, ``applied``, ``sensors`` -- come last,
+    so a publisher that sees the recorder on those has matched the earlier ones too.
+    """
+    def param(node: str, key: str, default: str) -> str:
+        return str(params.get(node, {}).get("ros__parameters", {}).get(key, default))
+
+    out: dict[str, tuple[str, str]] = {
+        "diagnostics": ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+        "plant_done": (_resolve(param("plant_sim", "done_topic", "plant_done")), "std_msgs/msg/Bool"),
+    }
+    if lockstep:
+        out["clock"] = ("/clock", "rosgraph_msgs/msg/Clock")
+    if params.get("plant_sim", {}).get("ros__parameters", {}).get("publish_truth", True):
+        out["truth"] = (_resolve(param("plant_sim", "truth_topic", "truth")), JOINT_STATE)
+    array_topic = param("controller", "command_array_topic", "")
+    if array_topic:
+        out["command_array"] = (_resolve(array_topic), "std_msgs/msg/Float64MultiArray")
+    if "estimator" in nodes:
+        out["estimate"] = (_resolve(param("estimator", "estimate_topic", "estimate")), JOINT_STATE)
+    out["command"] = (_resolve(param("controller", "command_topic", "command")), JOINT_STATE)
+    out["applied"] = (_resolve(param("plant_sim", "applied_topic", "applied")), JOINT_STATE)
+    out["sensors"] = (_resolve(param("plant_sim", "sensors_topic", "sensors")), JOINT_STATE)
+    return out
+
+
+def recorded_topics(params_file: Path) -> dict[str, str]:
+    """``key -> resolved name`` of the topics the recorder of ``params_file`` records."""
+    import yaml
+
+    params = yaml.safe_load(Path(params_file).read_text())
+    entries = params[RECORDER]["ros__parameters"]["topics"]
+    names = [e.partition(":")[0] for e in entries]
+    return {name.rsplit("/", 1)[1]: name for name in names}
+
+
+def process_order(nodes: list[str], *, bag: bool, supervised: bool, composed: bool) -> list[str]:
+    """Processes to start, in order: recorder, nodes (estimator+controller as one
+    ``composed`` process with ``composed``), supervisor."""
+    procs = list(nodes)
+    if composed:
+        first = min(procs.index(n) for n in COMPOSED_NODES)
+        procs = [n for n in procs if n not in COMPOSED_NODES]
+        procs.insert(first, COMPOSED)
+    return ([RECORDER] if bag else []) + procs + ([SUPERVISOR] if supervised else [])
 
 
 def node_environment(domain_id: int | None = None) -> dict[str, str]:
@@ -297,11 +373,32 @@ def wait_for_disarm(procs: dict[str, subprocess.Popen], run_dir: Path, nodes: li
     return False
 
 
-def drain_recorder(env: dict[str, str], n_steps: int, *, timeout_s: float) -> int | None:
-    """Wait until the recorder reports all ``n_steps`` sensor samples (its ``~/stats``).
+def published_counts(run_dir: Path, topics: dict[str, str]) -> dict[str, int]:
+    """Messages the nodes published per recorded topic (resolved name -> count), from the
+    plant's trace (one ``clock``/``applied``/``sensors``/``truth`` per sample) and the
+    ``<node>.json`` counters (a command or estimate per update, failed ones included).
+    Topics without a publish count (``diagnostics``, ``plant_done``) are left out."""
+    out: dict[str, int] = {}
+    trace = run_dir / "trace.npz"
+    if trace.exists():
+        with np.load(trace) as data:
+            samples = int(data["n_done"])
+        for key in ("clock", "applied", "sensors", "truth"):
+            if key in topics:
+                out[topics[key]] = samples
+    for node, keys, counters in (("controller", ("command", "command_array"), ("commands", "update_failures")),
+                                 ("estimator", ("estimate",), ("updates", "update_failures"))):
+        stats = (_node_stats(run_dir, node) or {}).get("stats", {})
+        if all(c in stats for c in counters):
+            for key in keys:
+                if key in topics:
+                    out[topics[key]] = sum(int(stats[c]) for c in counters)
+    return out
 
-    Returns the last reported ``/sensors`` count (None if the recorder never reported).
-    """
+
+def drain_recorder(env: dict[str, str], expected: dict[str, int], *, timeout_s: float) -> dict | None:
+    """Wait until the recorder's ``~/stats`` (latched) report at least ``expected``
+    messages per topic. Returns the last reported counts (None if it never reported)."""
     import rclpy
     from rclpy.context import Context
     from std_msgs.msg import String
@@ -309,17 +406,22 @@ def drain_recorder(env: dict[str, str], n_steps: int, *, timeout_s: float) -> in
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", env["ROS_AUTOMATIC_DISCOVERY_RANGE"])
     ctx = Context()
     rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
-    seen: list[int] = []
+    seen: list[dict] = []
     try:
         node = rclpy.create_node("structctl_run_drain", context=ctx)
-        node.create_subscription(String, "/recorder/stats", lambda m: seen.append(
-            int(json.loads(m.data).get("topics", {}).get("/sensors", 0))), 10)
+        from structctl_ros.nodes.common import latched_qos
+
+        node.create_subscription(String, f"/{RECORDER}/stats", lambda m: seen.append(
+            json.loads(m.data).get("topics", {})), latched_qos())
         from rclpy.executors import SingleThreadedExecutor
 
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(node)
         end = time.monotonic() + timeout_s
-        while time.monotonic() < end and not (seen and seen[-1] >= n_steps):
+        def complete() -> bool:
+            return bool(seen) and all(seen[-1].get(t, 0) >= n for t, n in expected.items())
+
+        while time.monotonic() < end and not complete():
             executor.spin_once(timeout_sec=0.1)
         executor.shutdown()
         node.destroy_node()
@@ -466,6 +568,13 @@ def summarize(scenario, design, law: str, run_dir: Path, nodes: list[str], n_ste
             problems.append(f"{key}: {safety[key]} (safe mode)")
     if outcome["done"] and plant.get("samples") != n_steps:
         problems.append(f"plant ran {plant.get('samples')} of {n_steps} samples")
+    if "bag_expected" in outcome:
+        recorded = outcome.get("bag_counts") or {}
+        summary["bag"] = {"published": outcome["bag_expected"], "recorded": recorded}
+        missing = {t: n - recorded.get(t, 0) for t, n in outcome["bag_expected"].items()
+                   if recorded.get(t, 0) < n}
+        if missing:
+            problems.append(f"recorder missed messages (topic: count) {missing}")
     if supervised:
         summary["supervisor"] = supervisor_summary(_node_stats(run_dir, SUPERVISOR), problems)
     summary["problems"] = problems
