@@ -30,6 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 N_STEPS = 1500            # 1.5 s of two_mass at 1 kHz (impulse at 0.1 s)
 T0_NS = 1_760_000_000_000_000_000
 TYPE = "sensor_msgs/msg/JointState"
+N_LIVE = 500              # samples of the live run (0.5 s at 1 kHz)
 
 
 @pytest.fixture(scope="module")
@@ -176,20 +177,6 @@ def test_missing_sensors_topic_is_exit_2_one_line(case, tmp_path, capsys):
     assert not (tmp_path / "o" / "rerun.csv").exists()
 
 
-def _recorded_bag(requested: Path, run_dir: Path, cwd: Path) -> Path:
-    """The live run's bag: ``--bag DIR``, else where the recorder says it wrote.
-
-    Work-around: the recorder's CLI overrides (``bag_dir = ""``) currently beat the
-    params file, so it records into ``<cwd>/bags/<timestamp>`` instead of ``--bag``.
-    """
-    if (requested / "metadata.yaml").is_file():
-        return requested
-    for line in reversed((run_dir / "recorder.log").read_text().splitlines()):
-        if line.startswith("{") and '"bag_dir"' in line:
-            return cwd / json.loads(line)["bag_dir"]
-    raise AssertionError("the recorder reported no bag")
-
-
 def test_live_lockstep_bag_reruns_exactly(tmp_path, ros_domain):
     """``structctl run --lockstep --bag``: rerun with the run's own design reproduces it."""
     from structctl_ros.commands.run import load_trace
@@ -201,24 +188,25 @@ def test_live_lockstep_bag_reruns_exactly(tmp_path, ros_domain):
                PYTHONPATH=str(REPO))
     proc = subprocess.run(
         [sys.executable, "-m", "structctl_ros.cli", "run", str(REPO / "config/two_mass.yaml"),
-         "--lockstep", "--duration", "0.5", "--run-dir", str(run_dir),
+         "--lockstep", "--duration", str(N_LIVE / 1000), "--run-dir", str(run_dir),
          "--bag", str(tmp_path / "bag"), "--json"],
         capture_output=True, text=True, timeout=240, env=env, cwd=cwd)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    bag = _recorded_bag(tmp_path / "bag", run_dir, cwd)
+    bag = tmp_path / "bag"
+    assert (bag / "metadata.yaml").is_file(), "the recorder did not write the bag into --bag DIR"
+    assert not (cwd / "bags").exists()
     design = load_design(run_dir / "design.json")
     result = rerun(bag, design)
-    # The run stops the recorder right after the plant's last sample, so the bag may miss
-    # the newest few messages (and a late subscription may miss early commands); the rerun
-    # needs the sensor/applied streams from sample 0 on, without gaps.
+    # nothing lost: every sample 0..N-1 of the run is in the bag, each one paired
     k = np.round(result.stamps_ns / (design.dt_s * 1e9)).astype(int)
-    assert k.size >= 400 and np.array_equal(k, np.arange(k.size)), (
-        f"live bag has samples {k[:3]}..{k[-3:]} of 0..499 ({result.unmatched})")
-    assert result.unmatched["sensors_without_applied"] == 0
+    assert np.array_equal(k, np.arange(N_LIVE)), (
+        f"live bag has samples {k[:3]}..{k[-3:]} of 0..{N_LIVE - 1} ({result.unmatched})")
+    assert all(v == 0 for v in result.unmatched.values()), result.unmatched
+    assert bool(np.all(result.matched))
     # the rerun answers exactly like the live controller: recorded commands and plant trace
-    assert np.count_nonzero(result.matched) > 0
-    assert np.max(np.abs(result.u_recorded[result.matched])) > 0
+    assert np.max(np.abs(result.u_recorded)) > 0
     assert result.max_abs_diff <= 1e-9
-    u_live = load_trace(run_dir)["u"][: k.size]
-    assert np.max(np.abs(u_live)) > 0
+    u_live = load_trace(run_dir)["u"]
+    assert u_live.shape == result.u_new.shape and np.max(np.abs(u_live)) > 0
+    np.testing.assert_array_equal(result.u_recorded, u_live)
     assert np.max(np.abs(result.u_new - u_live)) <= 1e-9
