@@ -7,8 +7,11 @@ clock, with the suite's data QoS (``sensor_qos``: reliable, keep_last 100). The 
 stamp carries the per-topic sequence number. Ours: ``python -m
 structctl_ros.nodes.recorder`` (autostart, default queue depth and chunking) records
 into a bag; the messages in the bag (:class:`BagReader`, unique stamps) are compared
-with the count sent. Baseline: a bare rclpy sink process (same raw subscriptions, QoS
-and ``spin_once`` loop as the recorder, counting only). Figures: delivered fraction per
+with the count sent. Baseline: a bare rclpy sink process (same raw subscriptions and QoS
+as the recorder, an executor ``spin_once`` loop, counting only). The recorder takes its
+messages on a ``HotLoop`` thread (raw wait set, all ready subscriptions drained per wake),
+so it may beat the baseline; before that change (executor ``spin_once`` per message) it
+ingested at most ~4,000 msg/s and was drop-free only up to 2,000 msg/s. Figures: delivered fraction per
 rate (``ratio = baseline / ours``: 1 = as lossless as the bare sink) and the highest
 achieved rate with zero drops as a time per message (``ratio = baseline / ours`` =
 our rate / the sink's rate).
@@ -51,7 +54,7 @@ WRITE_REPEATS, SMOKE_WRITE_REPEATS = 5, 3
 COMPRESSIONS = ("none", "zstd")
 SINK_NODE = "p6_sink"
 STATS_PERIOD_S = 0.2
-BASELINE_SINK = "bare rclpy sink (raw subscriptions, recorder QoS and spin_once loop, counting only)"
+BASELINE_SINK = "bare rclpy sink (raw subscriptions, recorder QoS, executor spin_once loop, counting only)"
 BASELINE_RAW = "raw mcap.writer.Writer on a buffered file (same chunk size/compression, pre-serialized bytes)"
 
 
