@@ -86,10 +86,15 @@ def clock_qos():
     return diagnostics_qos()
 
 
-def latched_qos():
-    """QoS of ``plant_done`` / ``structctl/ready``: reliable, keep_last 1, transient_local."""
+def latched_qos(depth: int = 1):
+    """QoS of ``plant_done`` / ``structctl/ready``: reliable, keep_last, transient_local.
+
+    Publishers keep their one latest message (depth 1). A subscriber that hears several
+    publishers on one latched topic (the plant on ``structctl/ready``) needs a deeper queue:
+    with depth 1 the latched messages of nodes that became ready together overwrite each
+    other before the callback takes them."""
     return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                      depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                      depth=depth, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 # --------------------------------------------------------------------------------------

@@ -107,7 +107,7 @@ class PlantSim(StructNode):
         self.pub_clock = self.make_publisher(Clock, "/clock", clock_qos()) if self.lockstep else None
         self.pub_done = self.make_publisher(Bool, str(self.p("done_topic")), latched_qos())
         self.make_subscription(JointState, str(self.p("command_topic")), self._on_command, hot=True)
-        self.make_subscription(String, str(self.p("ready_topic")), self._on_ready, latched_qos())
+        self.make_subscription(String, str(self.p("ready_topic")), self._on_ready, latched_qos(depth=64))
         self.clock_msg = Clock()
         self.ready_nodes: set[str] = set()
         # preallocated trace
