@@ -468,11 +468,13 @@ class RecorderNode(LifecycleNode):
         if self.writer is None:
             return
         now = self.get_clock().now().nanoseconds
-        stamp = header_stamp_ns(data) if self._stamped.get(topic) else 0
+        # publish_time = the header stamp (sample time k dt, so 0 is a valid stamp);
+        # receive time for messages without a header
+        publish_ns = header_stamp_ns(data) if self._stamped.get(topic) else now
         try:
             if topic not in self._registered:  # its first message
                 self._register(topic, self._types[topic])
-            self.writer.write(topic, data, log_time_ns=now, publish_time_ns=stamp or now)
+            self.writer.write(topic, data, log_time_ns=now, publish_time_ns=publish_ns)
         except (StructCtlError, OSError) as exc:
             self._errors += 1
             self.get_logger().error(f"dropped a message on '{topic}': {exc}")
