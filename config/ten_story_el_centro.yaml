@@ -30,7 +30,9 @@ disturbance:
   scale: 1.0
   start_s: 0.0
 simulation:
-  rate_hz: 1000
+  # 200 Hz: > 15 samples per period of the highest (10th) mode, and what the separate-process
+  # chain holds in real time on a 2-core machine (bench/ P1/P2 give the 1-2 kHz figures).
+  rate_hz: 200
   duration_s: 30.0
   seed: 7
 controller:

@@ -37,7 +37,7 @@ def test_uncontrolled_run_equals_open_loop_simulation():
     np.testing.assert_array_equal(res.displacement, x[:-1, :10])
     np.testing.assert_allclose(res.peak_abs, np.max(np.abs(x[:-1, :10]), axis=0))
     np.testing.assert_allclose(res.rms, np.sqrt(np.mean(x[:-1, :10] ** 2, axis=0)))
-    np.testing.assert_allclose(res.t_s, np.arange(3000) * 1e-3)
+    np.testing.assert_allclose(res.t_s, np.arange(3000) * sc.dt_s)
 
 
 def test_step_response_equals_continuous_modal_solution():
@@ -109,7 +109,7 @@ def test_run_is_deterministic_and_partial_runs_are_prefixes():
 
 def test_lqr_with_kalman_bucy_reduces_response_of_ten_story_building():
     sc = load_scenario(CONFIG_DIR / "ten_story_el_centro.yaml")
-    n = 15000  # the strong-motion part of El Centro
+    n = int(round(15.0 / sc.dt_s))  # the strong-motion part of El Centro (15 s)
     design = design_for(sc)
     assert design.stability == "stable" and design.estimator_kind == "kalman_bucy"
     free = simulate_closed_loop(sc, n_steps=n)

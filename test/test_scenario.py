@@ -71,7 +71,7 @@ def test_ten_story_realistic_numbers():
     basis = modal_analysis(scenario.structure)
     assert 0.5 < basis.frequencies_hz[0] < 2.0
     np.testing.assert_allclose(basis.damping_ratios, 0.02, rtol=1e-8)
-    assert scenario.discrete.dt_s == 1e-3
+    assert scenario.discrete.dt_s == 1.0 / scenario.config["simulation"]["rate_hz"] == 5e-3
     assert scenario.discrete.disturbance_names == ("ground",)
 
 
