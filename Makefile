@@ -26,7 +26,7 @@ $(STAMP): requirements.txt constraints.txt setup.py package.xml
 
 demo: $(STAMP)
 	@mkdir -p $(OUT)
-	$(VENV)/bin/structctl run config/ten_story_el_centro.yaml --plot $(OUT)/demo_response.png
+	$(VENV)/bin/structctl run config/ten_story_el_centro.yaml --realtime-priority 50 --plot $(OUT)/demo_response.png
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -74,6 +74,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-supervisor", action="store_true",
                    help="no supervisor: the nodes configure+activate themselves (--autostart) and "
                         "nobody watches them")
+    p.add_argument("--realtime-priority", type=int, default=0, metavar="P",
+                   help="run the per-sample threads of plant, estimator and controller under "
+                        "SCHED_FIFO priority P (1..99; needs the permission, e.g. root or "
+                        "CAP_SYS_NICE; a refusal is reported in /diagnostics). 0 = off")
     p.add_argument("--domain-id", type=int, default=None, metavar="N",
                    help="ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else a fresh one)")
     p.add_argument("--stale-after-periods", type=float, default=None, metavar="N",
@@ -115,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
     params_file = write_params(run_dir / "params.yaml", config=Path(args.config).resolve(),
                                design=design_path.resolve(), run_dir=run_dir.resolve(), law=law,
                                lockstep=args.lockstep, duration_s=n_steps * scenario.dt_s,
-                               nodes=nodes, bag_dir=args.bag, supervisor=supervisor)
+                               nodes=nodes, bag_dir=args.bag, supervisor=supervisor,
+                               extra=realtime_params(nodes, args.realtime_priority))
     env = node_environment(args.domain_id)
     timeout = args.timeout or _default_timeout(n_steps, scenario.dt_s, args.lockstep)
     procs = {}
@@ -302,6 +307,15 @@ def process_order(nodes: list[str], *, bag: bool, supervised: bool, composed: bo
         procs = [n for n in procs if n not in COMPOSED_NODES]
         procs.insert(first, COMPOSED)
     return ([RECORDER] if bag else []) + procs + ([SUPERVISOR] if supervised else [])
+
+
+def realtime_params(nodes: list[str], priority: int) -> dict[str, dict]:
+    """``realtime_priority`` for the data-path nodes (``extra`` of :func:`write_params`)."""
+    if not 0 <= int(priority) <= 99:
+        raise ConfigError("--realtime-priority", f"expected 0..99, got {priority}", source="argument")
+    if not priority:
+        return {}
+    return {node: {"realtime_priority": int(priority)} for node in nodes if node in NODES}
 
 
 def node_environment(domain_id: int | None = None) -> dict[str, str]:
