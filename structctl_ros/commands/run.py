@@ -664,6 +664,8 @@ def format_summary(s: dict) -> str:
                      + (f", max detection delay {1e3 * delay:.1f} ms" if delay is not None else ""))
         for f in sup.get("faults", []):
             lines.append(f"    fault {f.get('kind')}({f.get('source')}): {f.get('detail')}")
+    if s.get("plot"):
+        lines.append(f"  response plot (uncontrolled vs controlled, force): {Path(s['plot']).resolve()}")
     lines.append("  HEALTHY" if s["healthy"] else "  UNHEALTHY: " + "; ".join(s["problems"]))
     return "\n".join(lines)
 
