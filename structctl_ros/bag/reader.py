@@ -209,16 +209,14 @@ class BagReader:
             ros_distro=str((meta or {}).get("ros_distro", "")),
         )
 
-    def messages(self, *, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
-        """Raw messages, optionally only of ``topics``, in log-time order per file."""
-        wanted = None if topics is None else set(topics)
+    def _records(self, topics: Iterable[str] | None):
+        """``(schema, channel, BagMessage)`` per message, in log-time order per file."""
+        wanted = None if topics is None else sorted(set(topics))
         for path in self.files:
             with open(path, "rb") as stream:
                 reader = make_reader(stream)
-                for schema, channel, message in reader.iter_messages(
-                    topics=None if wanted is None else sorted(wanted), log_time_order=True
-                ):
-                    yield BagMessage(
+                for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
+                    yield schema, channel, BagMessage(
                         topic=channel.topic,
                         msg_type=schema.name if schema else "",
                         log_time_ns=message.log_time,
@@ -227,24 +225,16 @@ class BagReader:
                         data=message.data,
                     )
 
+    def messages(self, *, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+        """Raw messages, optionally only of ``topics``, in log-time order per file."""
+        for _, _, raw in self._records(topics):
+            yield raw
+
     def decoded(self, *, topics: Iterable[str] | None = None) -> Iterator[tuple[BagMessage, Any]]:
         """``(raw message, decoded message)`` pairs, decoded by ``mcap_ros2``."""
         decoder = MessageDecoder()
-        for path in self.files:
-            with open(path, "rb") as stream:
-                reader = make_reader(stream)
-                for schema, channel, message in reader.iter_messages(
-                    topics=None if topics is None else sorted(set(topics)), log_time_order=True
-                ):
-                    raw = BagMessage(
-                        topic=channel.topic,
-                        msg_type=schema.name if schema else "",
-                        log_time_ns=message.log_time,
-                        publish_time_ns=message.publish_time,
-                        sequence=message.sequence,
-                        data=message.data,
-                    )
-                    yield raw, decoder.decode(schema, channel.message_encoding, message.data)
+        for schema, channel, raw in self._records(topics):
+            yield raw, decoder.decode(schema, channel.message_encoding, raw.data)
 
 
 class MessageDecoder:
