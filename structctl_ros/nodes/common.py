@@ -995,6 +995,15 @@ def _make_executor():
     return SingleThreadedExecutor()
 
 
+
+def split_ros_args(argv: Sequence[str] | None = None) -> tuple[list[str], list[str]]:
+    """``(own arguments, ["--ros-args", ...])`` of ``argv`` (default ``sys.argv[1:]``)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--ros-args" not in argv:
+        return argv, []
+    cut = argv.index("--ros-args")
+    return argv[:cut], argv[cut:]
+
 def main(node_cls: type | Sequence[type], argv: Sequence[str] | None = None, *,
          name: str | None = None) -> int:
     """Run one node (or several: a sequence of classes, composed in one executor) here.
@@ -1008,12 +1017,7 @@ def main(node_cls: type | Sequence[type], argv: Sequence[str] | None = None, *,
     """
     classes = tuple(node_cls) if isinstance(node_cls, (tuple, list)) else (node_cls,)
     name = name or classes[0].NODE_NAME
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if "--ros-args" in argv:
-        cut = argv.index("--ros-args")
-        own, ros = argv[:cut], argv[cut:]
-    else:
-        own, ros = argv, []
+    own, ros = split_ros_args(argv)
     own = [a for a in own if a]  # launch may pass an empty argument (autostart off)
     parser = argparse.ArgumentParser(prog=f"structctl_ros.nodes.{name}", add_help=False)
     parser.add_argument("-h", "--help", action="store_true")

@@ -76,6 +76,7 @@ import rclpy  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
+from structctl_ros.nodes.common import split_ros_args  # noqa: E402
 from structctl_ros.nodes.recorder import message_class, qos_for_playback  # noqa: E402
 
 
@@ -223,11 +224,7 @@ def options_from_args(args: argparse.Namespace) -> PlayOptions:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: ``player BAG [options] [--ros-args ...]``."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args: list[str] = []
-    if "--ros-args" in argv:
-        i = argv.index("--ros-args")
-        argv, ros_args = argv[:i], argv[i:]
+    argv, ros_args = split_ros_args(argv)
     parser = argparse.ArgumentParser(prog="player", description="Republish a bag.")
     add_play_arguments(parser)
     args = parser.parse_args(argv)

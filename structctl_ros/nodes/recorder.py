@@ -194,7 +194,7 @@ from rclpy.qos import (  # noqa: E402
 from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from structctl_ros.nodes.common import HotLoop, latched_qos  # noqa: E402
+from structctl_ros.nodes.common import HotLoop, latched_qos, split_ros_args  # noqa: E402
 
 
 def _rmw_time(duration: Any) -> tuple[int, int]:
@@ -591,11 +591,7 @@ def run_recorder(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: ``recorder [options] [--ros-args ...]``."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args: list[str] = []
-    if "--ros-args" in argv:
-        i = argv.index("--ros-args")
-        argv, ros_args = argv[:i], argv[i:]
+    argv, ros_args = split_ros_args(argv)
     args = build_parser().parse_args(argv)
     return run_recorder(args, ros_args)
 
