@@ -357,17 +357,27 @@ def drill_kill_restart(drill: Drill, node: str, tag: str = "2") -> dict:
     drill.wait_running(min_k=p.last_k() + 5)
     t0 = drill.signal(node, signal.SIGKILL)
     k0 = last_answered(p)
-    watched = WATCHED[node]
-    out = {"injected": f"SIGKILL {node}", "at_sample": k0}
-    out |= detection(p, t0, watched, drill.dt_s, drill.wall_period_s)
-    out |= safe_command(p, k0)
-    t1 = drill.restart(node, tag)
-    out |= recovery(drill, t1)
+    out = _injected(drill, node, f"SIGKILL {node}", t0, k0)
+    return out | _recovered(drill, k0, drill.restart(node, tag), "restart_to_running_s")
+
+
+def _injected(drill: Drill, node: str, what: str, t0: float, k0: int) -> dict:
+    """Detection and safe-command figures of a fault on ``node`` injected at ``t0``."""
+    p = drill.probe
+    out = {"injected": what, "at_sample": k0}
+    out |= detection(p, t0, WATCHED[node], drill.dt_s, drill.wall_period_s)
+    return out | safe_command(p, k0)
+
+
+def _recovered(drill: Drill, k0: int, t1: float, key: str) -> dict:
+    """Recovery time (as ``key``), commands lost since ``k0`` and the response bound."""
+    p = drill.probe
+    out = recovery(drill, t1)
     k1 = p.last_k()
     drill.wait_periods(3)
     out["commands_lost"] = commands_lost(p, k0 + 1, k1)
     out |= response(p, drill.scenario)
-    out["restart_to_running_s"] = out.pop("recovery_s")
+    out[key] = out.pop("recovery_s")
     return out
 
 
@@ -381,17 +391,8 @@ def drill_stall(drill: Drill, node: str, stall_periods: int = 20) -> dict:
         drill.wait_periods(stall_periods)
     finally:
         t1 = drill.signal(node, signal.SIGCONT)
-    watched = WATCHED[node]
-    out = {"injected": f"SIGSTOP {node} for {stall_periods} periods, SIGCONT", "at_sample": k0}
-    out |= detection(p, t0, watched, drill.dt_s, drill.wall_period_s)
-    out |= safe_command(p, k0)
-    out |= recovery(drill, t1)
-    k1 = p.last_k()
-    drill.wait_periods(3)
-    out["commands_lost"] = commands_lost(p, k0 + 1, k1)
-    out |= response(p, drill.scenario)
-    out["cont_to_running_s"] = out.pop("recovery_s")
-    return out
+    out = _injected(drill, node, f"SIGSTOP {node} for {stall_periods} periods, SIGCONT", t0, k0)
+    return out | _recovered(drill, k0, t1, "cont_to_running_s")
 
 
 def drill_nan_flood(drill: Drill, n: int = 200, rate_factor: float = 10.0) -> dict:

@@ -184,13 +184,17 @@ def _suite(tmp_path: Path, **supervisor) -> Suite:
     return Suite(tmp_path, params)
 
 
+def _start_managed_then_supervisor(suite) -> None:
+    for node in MANAGED:
+        suite.start(node)
+    suite.start("supervisor", autostart=True)
+
+
 # ------------------------------------------------------------------------------ tests
 def test_bring_up_in_order_diagnostics_and_safe_mode(ros, tmp_path):
     suite = _suite(tmp_path)
     try:
-        for node in MANAGED:
-            suite.start(node)
-        suite.start("supervisor", autostart=True)
+        _start_managed_then_supervisor(suite)
         try:
             ros.spin_until(lambda: all(ros.state(n) == "active" for n in MANAGED), "all nodes active")
             sup = ros.wait_state("running")
@@ -259,9 +263,7 @@ def test_arm_refused_for_unstable_design(ros, tmp_path):
 def test_killed_controller_is_reconfigured_and_rearmed(ros, tmp_path):
     suite = _suite(tmp_path)
     try:
-        for node in MANAGED:
-            suite.start(node)
-        suite.start("supervisor", autostart=True)
+        _start_managed_then_supervisor(suite)
         try:
             ros.wait_state("running")
         except AssertionError:

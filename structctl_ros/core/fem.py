@@ -233,6 +233,27 @@ def _check_mass_option(mass_matrix) -> str:
     return mass_matrix
 
 
+
+def _line_mesh(kind: str, L: float, ne: int, dofs_per_node: int, left, right, bcs):
+    """Full DOF count, kept DOFs after the end conditions and the point interpolation of a
+    1-D mesh of ``ne`` elements with ``dofs_per_node`` DOFs per node."""
+    rem_left = _check_bc(left, "left", bcs)
+    rem_right = _check_bc(right, "right", bcs)
+    n_full = dofs_per_node * (ne + 1)
+    removed = list(rem_left) + [dofs_per_node * ne + d for d in rem_right]
+    keep = np.setdiff1d(np.arange(n_full), removed)
+    reduced = -np.ones(n_full, dtype=np.int64)
+    reduced[keep] = np.arange(keep.size)
+    return n_full, keep, LineInterpolation(kind, L, ne, reduced)
+
+
+def _line_options(L: float, ne: int, mass_matrix, point_masses, springs, sparse):
+    """Validated ``(mass_matrix, point masses, springs, sparse)`` of a 1-D model."""
+    mass_matrix = _check_mass_option(mass_matrix)
+    pm = _point_items(point_masses, "point_masses", L, "mass_kg")
+    sp = _point_items(springs, "springs", L, "k_n_m")
+    return mass_matrix, pm, sp, (ne >= 100) if sparse is None else bool(sparse)
+
 def beam_model(*, length_m: float, n_elements: int, EI_n_m2: float, rho_A_kg_m: float,
                left: str = "clamped", right: str = "free",
                point_masses: Iterable[tuple[float, float]] = (), springs: Iterable[tuple[float, float]] = (),
@@ -271,19 +292,8 @@ def beam_model(*, length_m: float, n_elements: int, EI_n_m2: float, rho_A_kg_m: 
     ne = _check_n_elements(n_elements)
     EI = _check_positive(EI_n_m2, "EI_n_m2")
     rhoA = _check_positive(rho_A_kg_m, "rho_A_kg_m")
-    rem_left = _check_bc(left, "left", _BEAM_BCS)
-    rem_right = _check_bc(right, "right", _BEAM_BCS)
-    mass_matrix = _check_mass_option(mass_matrix)
-    pm = _point_items(point_masses, "point_masses", L, "mass_kg")
-    sp = _point_items(springs, "springs", L, "k_n_m")
-    sparse = (ne >= 100) if sparse is None else bool(sparse)
-
-    n_full = 2 * (ne + 1)
-    removed = [d for d in rem_left] + [2 * ne + d for d in rem_right]
-    keep = np.setdiff1d(np.arange(n_full), removed)
-    reduced = -np.ones(n_full, dtype=np.int64)
-    reduced[keep] = np.arange(keep.size)
-    interp = LineInterpolation("beam", L, ne, reduced)
+    n_full, keep, interp = _line_mesh("beam", L, ne, 2, left, right, _BEAM_BCS)
+    mass_matrix, pm, sp, sparse = _line_options(L, ne, mass_matrix, point_masses, springs, sparse)
     h = L / ne
     ke, me = beam_element_matrices(h, EI, rhoA, mass_matrix=mass_matrix)
     dof_map = 2 * np.arange(ne)[:, None] + np.arange(4)[None, :]
@@ -321,19 +331,8 @@ def rod_model(*, length_m: float, n_elements: int, EA_n: float, rho_A_kg_m: floa
     ne = _check_n_elements(n_elements)
     EA = _check_positive(EA_n, "EA_n")
     rhoA = _check_positive(rho_A_kg_m, "rho_A_kg_m")
-    rem_left = _check_bc(left, "left", _ROD_BCS)
-    rem_right = _check_bc(right, "right", _ROD_BCS)
-    mass_matrix = _check_mass_option(mass_matrix)
-    pm = _point_items(point_masses, "point_masses", L, "mass_kg")
-    sp = _point_items(springs, "springs", L, "k_n_m")
-    sparse = (ne >= 100) if sparse is None else bool(sparse)
-
-    n_full = ne + 1
-    removed = list(rem_left) + [ne + d for d in rem_right]
-    keep = np.setdiff1d(np.arange(n_full), removed)
-    reduced = -np.ones(n_full, dtype=np.int64)
-    reduced[keep] = np.arange(keep.size)
-    interp = LineInterpolation("rod", L, ne, reduced)
+    n_full, keep, interp = _line_mesh("rod", L, ne, 1, left, right, _ROD_BCS)
+    mass_matrix, pm, sp, sparse = _line_options(L, ne, mass_matrix, point_masses, springs, sparse)
     ke, me = rod_element_matrices(L / ne, EA, rhoA, mass_matrix=mass_matrix)
     dof_map = np.arange(ne)[:, None] + np.arange(2)[None, :]
     k_full, m_full = _assemble(n_full, dof_map, ke, me, interp, pm, sp)
