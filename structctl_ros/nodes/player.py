@@ -74,6 +74,7 @@ def parse_remaps(items: Iterable[str]) -> dict[str, str]:
 # --------------------------------------------------------------------- rclpy side
 import rclpy  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+from rclpy.qos import ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from structctl_ros.nodes.common import split_ros_args  # noqa: E402
@@ -171,7 +172,23 @@ class Player:
                 if wall0 is not None:
                     continue  # an empty selection must not spin forever
             break
+        self._wait_for_delivery()
         return PlayResult(published=counts, loops_done=loops, wall_s=time.monotonic() - t_begin)
+
+    def _wait_for_delivery(self, timeout_s: float = 5.0) -> None:
+        """Reliable publishers: wait until every subscriber acknowledged the last messages,
+        so that exiting right after playback does not lose the tail of the bag."""
+        from rclpy.duration import Duration
+
+        if not rclpy.ok():  # interrupted: nobody is waiting for the tail any more
+            return
+        for pub in [*self._pubs.values(), *([self._clock_pub] if self._clock_pub else [])]:
+            if pub.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+                continue
+            try:
+                pub.wait_for_all_acked(Duration(seconds=timeout_s))
+            except RuntimeError:  # rclpy RCLError: shut down (SIGINT/SIGTERM) while waiting
+                return
 
 
 def play(bag: str | Path, options: PlayOptions, *, ros_args: Sequence[str] = ()) -> PlayResult:
