@@ -1005,7 +1005,7 @@ def split_ros_args(argv: Sequence[str] | None = None) -> tuple[list[str], list[s
     return argv[:cut], argv[cut:]
 
 def main(node_cls: type | Sequence[type], argv: Sequence[str] | None = None, *,
-         name: str | None = None) -> int:
+         name: str | None = None, wire: Callable[[list], None] | None = None) -> int:
     """Run one node (or several: a sequence of classes, composed in one executor) here.
 
     ``--help`` prints the usage with all parameters and exits 0 without
@@ -1014,6 +1014,8 @@ def main(node_cls: type | Sequence[type], argv: Sequence[str] | None = None, *,
     node(s) cleanly: the final statistics are written to ``run_dir`` before exit.
     Composed nodes keep their own names (parameters ``<node>: ros__parameters:``) and
     hot loops; data between them stays in the process (DDS intra-process delivery).
+    ``wire(nodes)``, when given, is called once the nodes exist and before they are
+    configured (composition: connect one node's output directly to another's input).
     """
     classes = tuple(node_cls) if isinstance(node_cls, (tuple, list)) else (node_cls,)
     name = name or classes[0].NODE_NAME
@@ -1042,6 +1044,8 @@ def main(node_cls: type | Sequence[type], argv: Sequence[str] | None = None, *,
         for cls in classes:
             nodes.append(cls())
             executor.add_node(nodes[-1])
+        if wire is not None:
+            wire(nodes)
         if opts.autostart:
             for node in nodes:
                 for trigger in (node.trigger_configure, node.trigger_activate):
