@@ -110,7 +110,10 @@ def _wait_matched(client, pub):
     assert client.spin_until(lambda: pub.get_subscription_count() > 0), "subscriber never matched"
 
 
-def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs):
+@pytest.mark.parametrize("composed", [False, True], ids=["separate", "composed"])
+def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs, composed):
+    """``composed``: estimator + controller as ``nodes.composed`` (estimate handed over
+    in-process, no controller subscription on ``estimate``)."""
     from sensor_msgs.msg import JointState
 
     from structctl_ros.core.control.design import load_design
@@ -123,8 +126,11 @@ def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs):
         stamp_to_ns(m.header.stamp), np.array(m.position)), sensor_qos())
     client.node.create_subscription(JointState, "command", lambda m: commands.append(
         (stamp_to_ns(m.header.stamp), np.array(m.effort))), sensor_qos())
-    procs.node("estimator", _params(designs, lockstep=True), autostart=True)
-    procs.node("controller", _params(designs, lockstep=True, law="lqr"), autostart=True)
+    if composed:
+        procs.node("composed", _params(designs, lockstep=True, law="lqr"), autostart=True)
+    else:
+        procs.node("estimator", _params(designs, lockstep=True), autostart=True)
+        procs.node("controller", _params(designs, lockstep=True, law="lqr"), autostart=True)
     procs.node("plant_sim", _params(designs, lockstep=True, wait_for="estimator,controller"), autostart=True)
     assert client.spin_until(lambda: len(commands) >= 200)
     ok, why = client.set_parameter("controller", "law", "no_such_law")
@@ -133,6 +139,8 @@ def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs):
     ok, why = client.set_parameter("controller", "law", "imsc")
     assert ok, why
     assert client.spin_until(lambda: len(commands) >= n_before + 200)
+    estimate_readers = {i.node_name for i in client.node.get_subscriptions_info_by_topic("/estimate")}
+    assert ("controller_rt" in estimate_readers) is not composed, estimate_readers
 
     design = load_design(designs["good"])
     sat = Saturation(designs["scenario"].saturation_n)

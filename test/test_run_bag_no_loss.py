@@ -117,6 +117,8 @@ def test_composed_lockstep_equals_offline_closed_loop(procs, tmp_path):
     assert summary["supervisor"]["state"] == "disarmed"
     for node in ("estimator", "controller"):
         assert json.loads((run_dir / f"{node}.json").read_text())["node"] == node
+    # the estimate is handed to the controller in-process (the bag still has every estimate)
+    assert json.loads((run_dir / "controller.json").read_text())["stats"]["estimate_source"] == "local"
     scenario = load_scenario(TWO_MASS)
     ref = simulate_closed_loop(scenario, load_design(run_dir / "design.json"), n_steps=n)
     trace = load_trace(run_dir)

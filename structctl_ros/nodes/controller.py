@@ -11,6 +11,13 @@ of the answered measurement) and mirrored on ``command_array_topic`` (Float64Mul
 empty = off). A failed update (exception or non-finite command) publishes a zero
 command, is counted (``update_failures``) and reported in diagnostics. Input stamps are
 checked against the node's ``StampReference`` (``common``; far-future -> ``future_stamp``).
+
+Local estimate input (composition, ``nodes.composed``): with
+:attr:`ControllerNode.local_estimate_input` set before configure, no subscription on
+``estimate_topic`` is created; the estimator of the same process calls
+:meth:`ControllerNode.on_local_estimate` with every estimate instead (the same sample
+logic as a message on ``estimate``, without the DDS hop). Stats: ``estimate_source``
+(``local`` / ``topic``).
 """
 from __future__ import annotations
 
@@ -40,6 +47,11 @@ class ControllerNode(StructNode):
         ParamSpec("command_array_topic", "", "std_msgs/Float64MultiArray mirror of the command (empty = off)"),
         *STAMP_PARAMETERS,
     )
+
+    #: Set by a composition before configure (``nodes.composed``): the estimate comes from
+    #: :meth:`on_local_estimate` calls of an estimator in this process, and no subscription
+    #: on ``estimate_topic`` is created. Default False: the estimate is read from the topic.
+    local_estimate_input: bool = False
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
@@ -76,8 +88,11 @@ class ControllerNode(StructNode):
         topic = str(self.p("command_array_topic"))
         self.pub_array = self.make_publisher(Float64MultiArray, topic) if topic else None
         self.array_msg = Float64MultiArray()
-        self.sub_x = self.make_subscription(JointState, str(self.p("estimate_topic")),
-                                            lambda msg: self._on_signal(msg, "state"), hot=True)
+        self.local_input = bool(self.local_estimate_input)  # fixed until the next configure
+        self.n_states = len(state_names)
+        self.sub_x = (None if self.local_input else
+                      self.make_subscription(JointState, str(self.p("estimate_topic")),
+                                             lambda msg: self._on_signal(msg, "state"), hot=True))
         # sensors only if some law reads them (saves one message per sample otherwise)
         self.sub_y = (self.make_subscription(JointState, str(self.p("sensors_topic")),
                                              lambda msg: self._on_signal(msg, "output"), hot=True)
@@ -90,15 +105,20 @@ class ControllerNode(StructNode):
         for dec in self.decoders.values():
             dec.reset()
         self.last_answered = -1
+        self.last_local_ns = -1
         self.counts = {"commands": 0, "update_failures": 0, "law_switches": 0}
 
     def activate_node(self) -> None:
         self._reset()
 
         def ready() -> bool:
-            sub = self.sub_x if self.law.signal == "state" else self.sub_y
             readers = self.pub.get_subscription_count()
-            return readers >= int(self.p("min_output_subscribers")) and sub.get_publisher_count() > 0
+            if readers < int(self.p("min_output_subscribers")):
+                return False
+            if self.law.signal == "state" and self.local_input:
+                return True  # the estimator is in this process (it checks its own inputs)
+            sub = self.sub_x if self.law.signal == "state" else self.sub_y
+            return sub.get_publisher_count() > 0
 
         self.announce_ready_when(ready)
 
@@ -116,12 +136,43 @@ class ControllerNode(StructNode):
 
     # ---- one sample ----------------------------------------------------------------
     def _on_signal(self, msg: JointState, kind: str) -> None:
+        """A message on ``estimate`` (kind ``state``) or ``sensors`` (``output``)."""
         if not self.active:
             return
         decoded = self.decoders[kind].decode(msg)
         if decoded is None:
             return
-        stamp, signal = decoded
+        self._on_sample(decoded[0], decoded[1], kind)
+
+    def on_local_estimate(self, stamp_ns: int, xhat: np.ndarray) -> None:
+        """The estimate ``xhat_k`` (ns,) of sample ``stamp_ns`` from an estimator in this process.
+
+        Called on the estimator's hot loop thread (holding the estimator's lock); takes this
+        node's ``hot_loop.lock`` (this node never calls into the estimator: no lock-order
+        inversion). Same as a message on ``estimate``: the values are only checked
+        (``wrong_length`` / ``non_finite`` / ``stale_stamp`` drops), not decoded; ``xhat``
+        is not kept beyond the call.
+        """
+        with self.hot_loop.lock:
+            if not self.active or not self.local_input:
+                return
+            if xhat.shape != (self.n_states,):
+                self.drops.drop("wrong_length")
+                return
+            if not np.all(np.isfinite(xhat)):
+                self.drops.drop("non_finite")
+                return
+            stamp = int(stamp_ns)
+            if stamp <= self.last_local_ns:
+                self.drops.drop("stale_stamp")
+                return
+            self.last_local_ns = stamp
+            self.stamp_ref.accept(stamp)  # as an accepted ``estimate`` message does
+            self._on_sample(stamp, xhat, "state")
+
+    def _on_sample(self, stamp: int, signal: np.ndarray, kind: str) -> None:
+        """One accepted input sample (both input paths): law switch at a sample boundary,
+        then the command if it is the active law's signal and a sample not yet answered."""
         if stamp > self.last_answered and self.pending is not None:
             self._switch(self.pending)
         if kind != self.law.signal or stamp <= self.last_answered:
@@ -157,12 +208,19 @@ class ControllerNode(StructNode):
             self.pub_array.publish(self.array_msg)
         self.timing.compute.add((time.monotonic_ns() - t0) / NS_PER_S)
 
+    def deactivate_node(self) -> None:
+        # ``active`` is already False: wait for a local estimate call in flight (estimator
+        # thread) so that the final stats are not written in the middle of a sample
+        with self.hot_loop.lock:
+            pass
+
     # ---- reporting -----------------------------------------------------------------
     def stats(self) -> dict:
         if not hasattr(self, "counts"):
             return {}
         out = dict(self.counts)
         out["law"] = self.law.name
+        out["estimate_source"] = "local" if self.local_input else "topic"
         out |= self.timing.as_dict()
         return out
 

@@ -15,10 +15,21 @@ If the estimator exposes ``innovation`` (p,) and ``innovation_covariance`` (p, p
 normalized innovation squared (NIS) is tracked; otherwise it is skipped. A failed update
 (exception or non-finite estimate) publishes a zero estimate (so the state-feedback
 command is zero), resets the estimator and is counted (``update_failures``).
+
+Local sinks (composition, ``nodes.composed``): :meth:`EstimatorNode.add_local_sink`
+registers ``callback(stamp_ns, xhat)``, called on the hot loop thread (under this node's
+``hot_loop.lock``) with every estimate -- the zero estimate of a failed update included --
+BEFORE it is published on ``estimate`` (which the supervisor and recorder still read).
+``xhat`` is a read-only view valid only during the call (copy it to keep it). A sink that
+raises is counted (``local_sink_failures``, diagnostics level ERROR) and logged; the
+estimator loop and the other sinks go on. Each local sink counts as one reader of
+``estimate`` for the readiness check (``min_output_subscribers``).
 """
 from __future__ import annotations
 
 import time
+import traceback
+from typing import Callable
 
 import numpy as np
 from sensor_msgs.msg import JointState
@@ -40,6 +51,23 @@ class EstimatorNode(StructNode):
         ParamSpec("pair_buffer", 64, "max. unpaired samples kept per topic (oldest evicted, counted)"),
         *STAMP_PARAMETERS,
     )
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self._local_sinks: list[Callable[[int, np.ndarray], None]] = []
+
+    def add_local_sink(self, callback: Callable[[int, np.ndarray], None]) -> None:
+        """Call ``callback(stamp_ns, xhat)`` with every estimate, before it is published.
+
+        For nodes composed in this process (``nodes.composed``): the estimate reaches them
+        without a DDS hop. ``callback`` runs on this node's hot loop thread while it holds
+        ``hot_loop.lock`` (it must never call back into this node); ``xhat`` (ns,) is a
+        read-only view valid during the call. Register before activation.
+        """
+        if not callable(callback):
+            raise TypeError(f"add_local_sink: expected a callable, got {type(callback).__name__}")
+        with self.hot_loop.lock:
+            self._local_sinks.append(callback)
 
     def configure_node(self) -> None:
         from structctl_ros.core.control.runtime import build_estimator
@@ -87,12 +115,13 @@ class EstimatorNode(StructNode):
         self.pending_y: dict[int, np.ndarray] = {}
         self.pending_u: dict[int, np.ndarray] = {}
         self.last_u = np.zeros(len(self.u_decoder.names))
-        self.counts = {"updates": 0, "update_failures": 0, "evicted_unpaired": 0}
+        self.counts = {"updates": 0, "update_failures": 0, "evicted_unpaired": 0, "local_sink_failures": 0}
 
     def activate_node(self) -> None:
         self._reset()
         need = int(self.p("min_output_subscribers"))
-        self.announce_ready_when(lambda: self.pub.get_subscription_count() >= need
+        # a local sink (composed controller) is a reader of every estimate, like a subscription
+        self.announce_ready_when(lambda: self.pub.get_subscription_count() + len(self._local_sinks) >= need
                                  and self.sub_y.get_publisher_count() > 0
                                  and self.sub_u.get_publisher_count() > 0)
 
@@ -137,7 +166,7 @@ class EstimatorNode(StructNode):
             self._update(stamp, y, u)
 
     def _update(self, stamp: int, y: np.ndarray, u_prev: np.ndarray) -> None:
-        """ONE core step: xhat_k = estimator.update(t_k, y_k, u_{k-1}); publish it."""
+        """ONE core step: xhat_k = estimator.update(t_k, y_k, u_{k-1}); local sinks; publish."""
         t0 = time.monotonic_ns()
         try:
             xhat = self.est.update(stamp / NS_PER_S, y, u_prev)
@@ -152,8 +181,26 @@ class EstimatorNode(StructNode):
         else:
             self.counts["updates"] += 1
             self._track_nis()
+        sinks_ns = self._call_sinks(stamp, xhat) if self._local_sinks else 0
         self.pub.publish(self.encoder.encode(stamp, xhat))
-        self.timing.compute.add((time.monotonic_ns() - t0) / NS_PER_S)
+        # own compute time: the local sinks (the composed controller) report theirs
+        self.timing.compute.add((time.monotonic_ns() - t0 - sinks_ns) / NS_PER_S)
+
+    def _call_sinks(self, stamp: int, xhat: np.ndarray) -> int:
+        """Call every local sink with ``(stamp, read-only xhat)``; returns the time taken (ns)."""
+        t0 = time.monotonic_ns()
+        view = np.asarray(xhat, dtype=np.float64).view()
+        view.flags.writeable = False  # a sink must not alter what is published after it
+        for sink in self._local_sinks:
+            try:
+                sink(stamp, view)
+            except Exception:  # noqa: BLE001 - a failing sink must not kill the estimator loop
+                self.counts["local_sink_failures"] += 1
+                n = self.counts["local_sink_failures"]
+                self.get_logger().error(f"local sink {getattr(sink, '__qualname__', sink)} failed at "
+                                        f"t={stamp / NS_PER_S:g} ({n} failures so far): "
+                                        + traceback.format_exc(), throttle_duration_sec=1.0)
+        return time.monotonic_ns() - t0
 
     def _track_nis(self) -> None:
         nu = getattr(self.est, "innovation", None)
@@ -171,14 +218,20 @@ class EstimatorNode(StructNode):
             return {}
         out = dict(self.counts)
         out["force_source"] = "applied" if self.use_applied else "last_command"
+        out["local_sinks"] = len(self._local_sinks)
         out |= self.timing.as_dict()
         if self.nis.count:
             out |= self.nis.summary("nis")
         return out
 
     def health(self) -> tuple[int, str]:
+        problems = []
         if self.counts["update_failures"]:
-            return 2, f"{self.counts['update_failures']} failed updates (zero estimate sent)"
+            problems.append(f"{self.counts['update_failures']} failed updates (zero estimate sent)")
+        if self.counts["local_sink_failures"]:
+            problems.append(f"{self.counts['local_sink_failures']} failed local sink calls")
+        if problems:
+            return 2, "; ".join(problems)
         return 0, "running"
 
 
