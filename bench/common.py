@@ -133,7 +133,7 @@ def environment() -> dict:
 
 def figure(name: str, case: str, value: float | None, unit: str, baseline_value: float | None, *,
            baseline: str, target: float | None = None, higher_is_better: bool = True,
-           **details) -> dict:
+           limit: float | None = None, **details) -> dict:
     """One result record.
 
     Parameters
@@ -150,20 +150,25 @@ def figure(name: str, case: str, value: float | None, unit: str, baseline_value:
         What the baseline is.
     target : float, optional
         Target on ``ratio`` (``ratio >= target`` when ``higher_is_better``).
+    limit : float, optional
+        Absolute target on ``value`` itself, in ``unit``: met when ``value < limit``
+        (e.g. p99 < 1 ms, miss fraction < 0.1 %); ``limit_met`` None without a value.
     **details
         Extra JSON-serializable fields (status, verdicts, accuracy, ...).
 
     Returns
     -------
     dict
-        ``{name, case, value, unit, baseline, baseline_value, ratio, target, met, ...}``
-        with ``ratio = baseline_value / value`` (a speed-up for times) and ``met`` None
-        when there is no target or no ratio.
+        ``{name, case, value, unit, baseline, baseline_value, ratio, target, met, limit,
+        limit_met, ...}`` with ``ratio = baseline_value / value`` (a speed-up for times)
+        and ``met`` None when there is no target or no ratio.
     """
     r = ratio(baseline_value, value)
     met = None if target is None or r is None else bool(r >= target if higher_is_better else r <= target)
+    limit_met = None if limit is None or value is None else bool(value < limit)
     rec = {"name": name, "case": case, "value": value, "unit": unit, "baseline": baseline,
-           "baseline_value": baseline_value, "ratio": r, "target": target, "met": met}
+           "baseline_value": baseline_value, "ratio": r, "target": target, "met": met,
+           "limit": limit, "limit_met": limit_met}
     rec.update(details)
     return rec
 
@@ -226,7 +231,9 @@ def _row(doc: dict, rec: dict) -> str:
              f"{rec.get('name', '?')}: {rec.get('case', '')}",
              _fmt(rec.get("value"), rec.get("unit", "")), base,
              _fmt(rec.get("ratio")) + ("x" if rec.get("ratio") is not None else ""),
-             _fmt(rec.get("target")), _fmt(rec.get("met"))]
+             _fmt(rec.get("target")), _fmt(rec.get("met")),
+             ("< " + _fmt(rec["limit"], rec.get("unit", ""))) if rec.get("limit") is not None else "-",
+             _fmt(rec.get("limit_met"))]
     return "| " + " | ".join(c.replace("|", "/") for c in cells) + " |"
 
 
@@ -244,8 +251,8 @@ def write_summary(results_dir: Path = RESULTS_DIR, *, docs: Iterable[dict] | Non
                      + (f" **{d['error']}**" if d.get("error") else ""))
     if len(envs) > 1:
         lines.append("- note: result files come from different library versions")
-    lines += ["", "| benchmark | case | ours | baseline | ratio | target | met |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "| benchmark | case | ours | baseline | ratio | target (ratio) | met | absolute target | met |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for d in docs:
         lines += [_row(d, rec) for rec in d.get("records", [])]
     results_dir.mkdir(parents=True, exist_ok=True)

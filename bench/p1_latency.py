@@ -4,12 +4,17 @@ The live suite (``structctl run --no-supervisor``: plant_sim, estimator, control
 separate processes -- the relay chain's topology; the supervisor's cost is in P2 --
 two-mass chain, Kalman + LQR) at 100, 500, 1000 and 2000 Hz versus the bare
 rclpy relay chain of :mod:`bench.relay_chain` (same topology, JointState messages of the
-same sizes, same reliable KEEP_LAST 100 QoS, no numerics) run right after it. Figures:
-latency p50, p99 and max per rate; ``ratio = relay / ours`` (>= 1/1.2 meets the target
-"ours <= 1.2 x relay"); ``p99_below_1ms`` records the absolute p99 < 1 ms target. The
-plant's latency percentiles cover the last 8192 samples, the max the whole run.
-Composition (full mode, 1 kHz): estimator + controller in one process
-(``nodes.composed``) against the same relay chain, case ``1000 Hz composed``.
+same sizes, same reliable KEEP_LAST 100 QoS, no numerics) run right after it.
+
+Each rate runs twice: time-shared (the defaults) and real-time scheduled (case suffix
+``rt``: ours with ``--realtime-priority 50``, the relay with every thread SCHED_FIFO 50).
+At 1 kHz the composed variant (``--composed``: estimator and controller in one process,
+the estimate handed over by a direct call -- two DDS hops instead of three) runs in both
+modes too (``composed``, ``composed rt``) against the same relay chain.
+
+Figures: latency p50, p99 and max per case; ``ratio = relay / ours`` (>= 1/1.2 meets the
+target "ours <= 1.2 x relay"); the absolute target p99 < 1 ms at 1 kHz is the record's ``limit`` (``limit_met``).
+The plant's latency percentiles cover the last 8192 samples, the max the whole run.
 """
 from __future__ import annotations
 
@@ -17,7 +22,7 @@ import tempfile
 from pathlib import Path
 
 from .common import figure
-from .live_chain import run_composed, run_suite, scenario_file, sizes
+from .live_chain import run_suite, scenario_file, sizes
 from .relay_chain import run_chain
 
 NAME = "p1_latency"
@@ -26,50 +31,54 @@ DURATION_S = 5.0
 SMOKE_RATES_HZ = (1000,)
 SMOKE_DURATION_S = 1.0
 COMPOSED_RATE_HZ = 1000
+RT_PRIORITY = 50
 TARGET_RATIO = 1 / 1.2
-BASELINE = "bare rclpy relay chain (bench/relay_chain.py), same topology, messages and QoS"
+TARGET_P99_S = 1e-3  # absolute target (``limit``) of the p99 at TARGET_P99_RATE_HZ
+TARGET_P99_RATE_HZ = 1000
+BASELINE = "bare rclpy relay chain (bench/relay_chain.py), same topology, messages, QoS and scheduling"
+# (case suffix, extra `structctl run` arguments, SCHED_FIFO priority of both chains)
+MODES = (("", (), 0), (" rt", ("--realtime-priority", str(RT_PRIORITY)), RT_PRIORITY))
 
 
-def measure(rate_hz: float, duration_s: float, tmp: Path) -> tuple[dict, dict, dict]:
-    """(our plant stats, relay plant stats, our run summary) at ``rate_hz``."""
-    config = scenario_file(tmp, rate_hz=rate_hz, duration_s=duration_s + 1.0, name=f"two_mass_{rate_hz:g}hz")
-    ours = run_suite(config, tmp / f"run_{rate_hz:g}", duration_s=duration_s, extra=("--no-supervisor",))
-    relay = run_chain(rate_hz, duration_s, sizes(config))
+def measure(rate_hz: float, duration_s: float, tmp: Path, *, label: str, extra: tuple[str, ...],
+            priority: int) -> tuple[dict, dict, dict]:
+    """(our plant stats, relay plant stats, our run summary) of one case."""
+    name = f"two_mass_{rate_hz:g}hz{label.replace(' ', '_')}"
+    config = scenario_file(tmp, rate_hz=rate_hz, duration_s=duration_s + 1.0, name=name)
+    ours = run_suite(config, tmp / f"run_{name}", duration_s=duration_s, extra=("--no-supervisor", *extra))
+    relay = run_chain(rate_hz, duration_s, sizes(config), realtime_priority=priority)
     return ours["plant"], relay, ours["summary"]
 
 
-def records(rate_hz: float, ours: dict, relay: dict, summary: dict, *, label: str = "") -> list[dict]:
+def records(rate_hz: float, ours: dict, relay: dict, summary: dict, *, label: str = "",
+            priority: int = 0) -> list[dict]:
     out = []
     for stat in ("p50", "p99", "max"):
         key = f"latency_s_{stat}"
         value, base = ours.get(key), relay.get(key)
-        details = {"rate_hz": rate_hz, "samples": ours.get("samples"),
+        details = {"rate_hz": rate_hz, "realtime_priority": priority, "samples": ours.get("samples"),
                    "command_timeouts": ours.get("command_timeouts"),
                    "late_commands": ours.get("late_commands"), "healthy": summary.get("healthy"),
                    "deadline_misses": ours.get("deadline_misses"),
                    "baseline_deadline_misses": relay.get("deadline_misses"),
+                   "scheduling_error": ours.get("scheduling_error"),
+                   "baseline_scheduling_error": relay.get("scheduling_error"),
                    "baseline_status": "ok" if base is not None else "failed"}
-        if stat == "p99":
-            details["p99_below_1ms"] = None if value is None else bool(value < 1e-3)
+        limit = TARGET_P99_S if stat == "p99" and rate_hz == TARGET_P99_RATE_HZ else None
         out.append(figure(f"latency_{stat}", f"{rate_hz:g} Hz{label}", value, "s", base, baseline=BASELINE,
-                          target=TARGET_RATIO, **details))
+                          target=TARGET_RATIO, limit=limit, **details))
     return out
 
 
 def run(smoke: bool) -> list[dict]:
     rates, duration = (SMOKE_RATES_HZ, SMOKE_DURATION_S) if smoke else (RATES_HZ, DURATION_S)
+    cases = [(rate, label, extra, prio) for rate in rates for label, extra, prio in MODES]
+    if not smoke:
+        cases += [(COMPOSED_RATE_HZ, " composed" + label, ("--composed", *extra), prio)
+                  for label, extra, prio in MODES]
     out: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="bench_p1_") as tmp:
-        for rate in rates:
-            out += records(rate, *measure(rate, duration, Path(tmp)))
-        if not smoke:
-            out += composed(COMPOSED_RATE_HZ, duration, Path(tmp))
+        for rate, label, extra, prio in cases:
+            ours, relay, summary = measure(rate, duration, Path(tmp), label=label, extra=extra, priority=prio)
+            out += records(rate, ours, relay, summary, label=label, priority=prio)
     return out
-
-
-def composed(rate_hz: float, duration_s: float, tmp: Path) -> list[dict]:
-    """Latency records of plant_sim + ``nodes.composed`` (estimator and controller in one process)."""
-    config = scenario_file(tmp, rate_hz=rate_hz, duration_s=duration_s + 1.0, name="two_mass_composed")
-    ours = run_composed(config, tmp / "run_composed", duration_s=duration_s)
-    relay = run_chain(rate_hz, duration_s, sizes(config))
-    return records(rate_hz, ours["plant"], relay, {"healthy": ours["done"]}, label=" composed")

@@ -2,11 +2,19 @@
 
 A tick whose period exceeds 1.5 nominal periods is a miss (``LoopTiming``); fraction =
 misses / ticks of the plant. Ours: ``structctl run`` (plant_sim, estimator, controller and the
-supervisor, separate processes: the full default chain) and, in full mode, the same
-without the supervisor (case ``... no supervisor``), 60 s (smoke: 2 s at 1 kHz only). Baseline: the bare rclpy relay chain
-(:mod:`bench.relay_chain`, rclpy wall timer) for the same time; ``ratio = relay / ours``
-(None when ours has no miss); the absolute target is a fraction < 0.1 %
-(``below_0p1pct``). Command timeouts (safe mode) and late commands are recorded.
+supervisor, separate processes: the full default chain), 60 s (smoke: 2 s at 1 kHz, the
+first two variants). Variants (case suffix):
+
+* (none): the defaults, time-shared scheduling;
+* ``rt``: ``--realtime-priority 50`` (SCHED_FIFO data path; the supervisor stays time-shared);
+* ``composed rt``: the same with ``--composed`` (estimator + controller in one process);
+* ``no supervisor rt`` (1 kHz only): the supervisor's share.
+
+Baseline: the bare rclpy relay chain (:mod:`bench.relay_chain`, rclpy wall timer) for the
+same time, time-shared for the first variant and with every thread SCHED_FIFO 50 for the
+``rt`` ones; ``ratio = relay / ours`` (None when ours has no miss); the absolute target is
+a fraction < 0.1 % (the record's ``limit``, ``limit_met``). Command timeouts (safe mode) and late commands are
+recorded.
 """
 from __future__ import annotations
 
@@ -23,8 +31,15 @@ SMOKE_RATES_HZ = (1000,)
 DURATION_S = 60.0
 SMOKE_DURATION_S = 2.0
 TARGET_FRACTION = 1e-3
-VARIANTS = (("", ()), (" no supervisor", ("--no-supervisor",)))  # smoke: the first only
-BASELINE = "bare rclpy relay chain (bench/relay_chain.py, rclpy wall timer), same duration"
+RT_PRIORITY = 50
+_RT = ("--realtime-priority", str(RT_PRIORITY))
+# (case suffix, extra `structctl run` arguments, SCHED_FIFO priority, rates)
+VARIANTS = (("", (), 0, RATES_HZ),
+            (" rt", _RT, RT_PRIORITY, RATES_HZ),
+            (" composed rt", ("--composed", *_RT), RT_PRIORITY, RATES_HZ),
+            (" no supervisor rt", ("--no-supervisor", *_RT), RT_PRIORITY, (1000,)))
+SMOKE_VARIANTS = 2
+BASELINE = "bare rclpy relay chain (bench/relay_chain.py, rclpy wall timer), same duration and scheduling"
 
 
 def _fraction(stats: dict) -> float | None:
@@ -37,31 +52,39 @@ def _fraction(stats: dict) -> float | None:
 
 def run(smoke: bool) -> list[dict]:
     duration = SMOKE_DURATION_S if smoke else DURATION_S
-    variants = VARIANTS[:1] if smoke else VARIANTS
+    variants = VARIANTS[:SMOKE_VARIANTS] if smoke else VARIANTS
     out = []
     with tempfile.TemporaryDirectory(prefix="bench_p2_") as tmp:
         tmp = Path(tmp)
         for rate in (SMOKE_RATES_HZ if smoke else RATES_HZ):
             config = scenario_file(tmp, rate_hz=rate, duration_s=duration + 1.0, name=f"two_mass_{rate}hz")
-            relay = run_chain(rate, duration, sizes(config), timeout_s=duration * 3 + 120)
-            for i, (label, extra) in enumerate(variants):
+            relays: dict[int, dict] = {}
+            for i, (label, extra, prio, rates) in enumerate(variants):
+                if rate not in rates:
+                    continue
+                if prio not in relays:
+                    relays[prio] = run_chain(rate, duration, sizes(config), timeout_s=duration * 3 + 120,
+                                             realtime_priority=prio)
                 ours = run_suite(config, tmp / f"run_{rate}_{i}", duration_s=duration, extra=extra)
-                out.append(record(rate, duration, label, ours, relay))
+                out.append(record(rate, duration, label, ours, relays[prio], prio))
     return out
 
 
-def record(rate: float, duration: float, label: str, ours: dict, relay: dict) -> dict:
+def record(rate: float, duration: float, label: str, ours: dict, relay: dict, priority: int) -> dict:
     plant = ours["plant"]
     frac, base = _fraction(plant), _fraction(relay)
     return figure("deadline_miss_fraction", f"{rate} Hz, {duration:g} s{label}", frac, "1", base,
-                  baseline=BASELINE, higher_is_better=True,
-                  rate_hz=rate, duration_s=duration, ticks=plant.get("period_s_count"),
+                  baseline=BASELINE, higher_is_better=True, limit=TARGET_FRACTION,
+                  rate_hz=rate, duration_s=duration, realtime_priority=priority,
+                  ticks=plant.get("period_s_count"),
                   deadline_misses=plant.get("deadline_misses"),
                   baseline_deadline_misses=relay.get("deadline_misses"),
                   period_s_mean=plant.get("period_s_mean"), period_s_max=plant.get("period_s_max"),
                   baseline_period_s_max=relay.get("period_s_max"),
+                  latency_s_p50=plant.get("latency_s_p50"), latency_s_p99=plant.get("latency_s_p99"),
                   command_timeouts=plant.get("command_timeouts"),
                   late_commands=plant.get("late_commands"),
                   healthy=ours["summary"].get("healthy"),
-                  below_0p1pct=None if frac is None else bool(frac < TARGET_FRACTION),
+                  scheduling_error=plant.get("scheduling_error"),
+                  baseline_scheduling_error=relay.get("scheduling_error"),
                   baseline_status="ok" if base is not None else "failed")

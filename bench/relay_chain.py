@@ -11,6 +11,10 @@ sample k+1 as soon as the command answering sample k arrives (``rtf`` = simulate
 wall time between the first and the last publication, like plant_sim's lockstep). Every process is a plain ``rclpy.node.Node``
 spun by ``rclpy.spin`` (SingleThreadedExecutor), reliable KEEP_LAST 100 volatile QoS.
 
+``--realtime-priority P`` (P > 0): once its entities exist, every thread of the process (the
+spinning thread and the DDS threads) runs SCHED_FIFO P -- the scheduling the suite's
+``--realtime-priority`` gives its data path -- so that real-time cases compare like with like.
+
 ``python -m bench.relay_chain plant|estimator|controller --rate R --duration D --sizes p,m,ns
 --out FILE.json``; :func:`run_chain` starts the three processes on a fresh domain and
 returns the plant's statistics.
@@ -49,7 +53,21 @@ def _joint_state(n: int, field: str):
     return msg
 
 
-def _relay(role: str, sizes: tuple[int, int, int]) -> None:
+def _realtime(priority: int) -> str | None:
+    """SCHED_FIFO ``priority`` for every thread of this process (0: leave as is); the
+    error text when the system refuses it (the run goes on time-shared, and says so)."""
+    if priority <= 0:
+        return None
+    param = os.sched_param(int(priority))
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, param)
+    except OSError as exc:
+        return f"SCHED_FIFO {priority}: {exc}"
+    return None
+
+
+def _relay(role: str, sizes: tuple[int, int, int], priority: int = 0) -> None:
     import rclpy
     from sensor_msgs.msg import JointState
 
@@ -70,6 +88,7 @@ def _relay(role: str, sizes: tuple[int, int, int]) -> None:
     node.create_subscription(JointState, src, relay, _qos())
     if extra:
         node.create_subscription(JointState, extra, lambda msg: None, _qos())
+    _realtime(priority)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, Exception):  # noqa: BLE001 - shutdown by signal
@@ -79,7 +98,7 @@ def _relay(role: str, sizes: tuple[int, int, int]) -> None:
 
 
 def _plant(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], out_path: str,
-           n_readers: int, lockstep: bool = False) -> None:
+           n_readers: int, lockstep: bool = False, priority: int = 0) -> None:
     import numpy as np
     import rclpy
     from sensor_msgs.msg import JointState
@@ -126,6 +145,7 @@ def _plant(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], out_p
         if time.monotonic() - state["t_start"] > 60:
             raise SystemExit("relay_chain plant: relays not discovered within 60 s")
     time.sleep(0.5)  # let the reliable endpoints match both ways
+    scheduling_error = _realtime(priority)
     timer = None if lockstep else node.create_timer(1.0 / rate_hz, tick)
     if lockstep:
         tick()
@@ -142,6 +162,8 @@ def _plant(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], out_p
     stats = _stats(latency, period, 1.0 / rate_hz)
     span = (pub_ns[n - 1] - pub_ns[0]) / NS
     stats["rtf"] = (n - 1) / rate_hz / span if n > 1 and span > 0 else None
+    if scheduling_error:
+        stats["scheduling_error"] = scheduling_error
     Path(out_path).write_text(json.dumps(stats))
     rclpy.try_shutdown()
 
@@ -163,7 +185,7 @@ def _stats(latency, period, period_s: float, *, deadline_factor: float = 1.5) ->
 
 
 def run_chain(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], *,
-              lockstep: bool = False, timeout_s: float = 120.0) -> dict:
+              lockstep: bool = False, timeout_s: float = 120.0, realtime_priority: int = 0) -> dict:
     """Start plant, estimator and controller relays on a fresh domain; the plant's stats."""
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(1 + (os.getpid() * 11 + int(time.time() * 1000)) % 101)
@@ -174,7 +196,8 @@ def run_chain(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], *,
     with tempfile.TemporaryDirectory(prefix="relay_chain_") as tmp:
         out = Path(tmp) / "plant.json"
         base = [sys.executable, "-m", "bench.relay_chain"]
-        common = ["--rate", str(rate_hz), "--duration", str(duration_s), "--sizes", size_arg]
+        common = ["--rate", str(rate_hz), "--duration", str(duration_s), "--sizes", size_arg,
+                  "--realtime-priority", str(int(realtime_priority))]
         procs = [subprocess.Popen(base + [role] + common, env=env, cwd=REPO, start_new_session=True,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
                  for role in ("estimator", "controller")]
@@ -209,12 +232,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="")
     ap.add_argument("--readers", type=int, default=1, help="readers of sensors before the start")
     ap.add_argument("--lockstep", action="store_true", help="publish sample k+1 on the command for k")
+    ap.add_argument("--realtime-priority", type=int, default=0, help="SCHED_FIFO priority of all threads; 0 = off")
     args = ap.parse_args(argv)
     sizes = tuple(int(s) for s in args.sizes.split(","))
     if args.role == "plant":
-        _plant(args.rate, args.duration, sizes, args.out, args.readers, args.lockstep)
+        _plant(args.rate, args.duration, sizes, args.out, args.readers, args.lockstep, args.realtime_priority)
     else:
-        _relay(args.role, sizes)
+        _relay(args.role, sizes, args.realtime_priority)
     return 0
 
 

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
 
 from structctl_ros.bag.rerun import OPEN_LOOP_NOTE, RerunTopics, rerun
 from structctl_ros.bag.writer import BagWriter
@@ -61,9 +62,10 @@ def write_bag(path: Path, scenario, design, ref, *, ns: str = "/sc",
         for j, (topic, e) in enumerate(enc.items()):
             if topic in skip_topics or (topic == "applied" and k in drop_applied):
                 continue
-            msg = e.encode(stamp, values[topic])
+            data = e.encode(stamp, values[topic])
+            msg = deserialize_message(data, JointState)
             assert len(getattr(msg, e.field)) == len(msg.name)  # sizes exact
-            writer.write(f"{ns}/{topic}", serialize_message(msg),
+            writer.write(f"{ns}/{topic}", data,
                          log_time_ns=T0_NS + stamp + 1000 * j)
         u_prev = ref.u[k]
     writer.close()

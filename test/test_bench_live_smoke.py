@@ -14,7 +14,8 @@ import sys
 
 from _node_helpers import REPO, node_env
 
-FIELDS = ("name", "case", "value", "unit", "baseline", "baseline_value", "ratio", "target", "met")
+FIELDS = ("name", "case", "value", "unit", "baseline", "baseline_value", "ratio", "target", "met", "limit",
+          "limit_met")
 BENCHES = {"p1_latency": "latency_p50", "p2_deadline": "deadline_miss_fraction",
            "p5_lockstep_rtf": "lockstep_wall_per_sample"}
 
@@ -39,5 +40,11 @@ def test_live_benchmarks_smoke(tmp_path, ros_domain):
     p1 = json.loads((tmp_path / "p1_latency.json").read_text())["records"]
     assert {r["name"] for r in p1} == {"latency_p50", "latency_p99", "latency_max"}
     assert all(r["value"] > 0 and r["baseline_value"] > 0 for r in p1)
+    # both scheduling modes ran, and the absolute targets are carried by the records
+    assert {r["realtime_priority"] for r in p1} == {0, 50}
+    assert {r["limit"] for r in p1 if r["name"] == "latency_p99"} == {1e-3}
+    p2 = json.loads((tmp_path / "p2_deadline.json").read_text())["records"]
+    assert {r["realtime_priority"] for r in p2} == {0, 50}
+    assert all(r["limit"] == 1e-3 and r["limit_met"] == (r["value"] < 1e-3) for r in p2)
     p5 = json.loads((tmp_path / "p5_lockstep_rtf.json").read_text())["records"]
     assert all(r["rtf"] > 0 and r["baseline_rtf"] > 0 and r["offline_rtf"] > 0 for r in p5)

@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-FIELDS = ("name", "case", "value", "unit", "baseline", "baseline_value", "ratio", "target", "met")
+FIELDS = ("name", "case", "value", "unit", "baseline", "baseline_value", "ratio", "target", "met", "limit",
+          "limit_met")
 
 
 def test_smoke_run_writes_results_and_summary(tmp_path):
@@ -20,7 +21,7 @@ def test_smoke_run_writes_results_and_summary(tmp_path):
     docs = {name: json.loads((tmp_path / f"{name}.json").read_text())
             for name in ("p3_design_scale", "p4_estimator_step")}
     summary = (tmp_path / "SUMMARY.md").read_text()
-    assert "| benchmark | case | ours | baseline | ratio | target | met |" in summary
+    assert "| benchmark | case | ours | baseline | ratio | target (ratio) | met | absolute target | met |" in summary
     for name, doc in docs.items():
         assert doc["smoke"] is True and doc["environment"]["versions"]["numpy"]
         assert doc["records"], name

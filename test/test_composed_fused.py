@@ -386,7 +386,9 @@ def test_composed_process_has_no_estimate_subscription(procs, tmp_path, ros_doma
             (stamp_to_ns(m.header.stamp), np.array(m.effort))), sensor_qos())
         common = {"config_file": str(TWO_MASS), "design_file": str(design_path), "lockstep": True,
                   "run_dir": str(run_dir)}
-        procs.node("composed", common, autostart=True)
+        # readers of estimate: the local sink + this probe; of command: the plant + this
+        # probe -- so the probe hears every sample from the first (volatile QoS)
+        procs.node("composed", common | {"min_output_subscribers": 2}, autostart=True)
         procs.node("plant_sim", common | {"wait_for": "estimator,controller", "duration_s": n * scenario.dt_s,
                                           "min_output_subscribers": 1}, autostart=True)
         assert client.spin_until(lambda: (run_dir / "trace.npz").exists()), procs.log("composed")

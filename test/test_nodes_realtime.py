@@ -50,3 +50,51 @@ def test_realtime_loop_reports_timing(procs, tmp_path):
     assert (code == 0) == summary["healthy"]
     assert summary["effort"]["peak_n"][0] > 0
     assert plot.stat().st_size > 0
+
+
+def _fifo_allowed() -> bool:
+    """Whether this machine lets us use SCHED_FIFO at all (tried on a child process)."""
+    import subprocess
+    import sys
+
+    code = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+
+
+def _policies(pid: int) -> dict[int, tuple[int, int]]:
+    import os
+
+    out = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            out[int(tid)] = (os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority)
+        except OSError:  # thread ended meanwhile
+            pass
+    return out
+
+
+def test_realtime_priority_covers_hot_loop_dds_and_executor_threads(procs, tmp_path):
+    """``realtime_priority`` P: once active, EVERY thread of the node process runs SCHED_FIFO --
+    the hot loop and the DDS threads at P, the executor (main) thread at P - 1 (it shares the
+    GIL with the hot loop: time-shared, it would be a priority inversion)."""
+    import os
+    import time
+
+    priority = 30
+    proc = procs.node("plant_sim", {"config_file": str(REPO / "config/two_mass.yaml"),
+                                    "realtime_priority": priority, "wait_for": "nobody"}, autostart=True)
+    main_policy = (os.SCHED_FIFO, priority - 1) if _fifo_allowed() else None
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and proc.poll() is None:
+        policies = _policies(proc.pid)
+        if main_policy is None or policies.get(proc.pid) == main_policy:
+            break
+        time.sleep(0.05)  # polling /proc: there is no topic to wait on for a scheduling policy
+    assert proc.poll() is None, procs.log("plant_sim")
+    if main_policy is None:  # not permitted here: the node must say so, not pretend
+        assert "hot loop scheduling not applied" in procs.log("plant_sim")
+        return
+    policies = _policies(proc.pid)
+    assert policies.pop(proc.pid) == main_policy
+    assert len(policies) >= 3, policies  # the hot loop plus the middleware's threads
+    assert set(policies.values()) == {(os.SCHED_FIFO, priority)}, policies

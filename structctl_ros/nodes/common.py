@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import array
+import gc
 import json
 import math
 import os
@@ -51,13 +52,17 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from structctl_ros.core.errors import ConfigError, StructCtlError
 
-DROP_REASONS = ("non_finite", "wrong_length", "unknown_name", "stale_stamp", "future_stamp")
+from . import cdr
+
+DROP_REASONS = ("non_finite", "wrong_length", "unknown_name", "stale_stamp", "future_stamp", "malformed")
 NS_PER_S = 1_000_000_000
+GIL_SWITCH_INTERVAL_S = 2e-4  # HotLoop: longest wait of the hot thread for the GIL
 
 
 # --------------------------------------------------------------------------------------
@@ -159,6 +164,13 @@ class ChannelDecoder:
     accepted one -> ``stale_stamp``; a stamp later than ``now_ns`` (when given; else
     ``reference.limit_ns()`` of a shared :class:`StampReference`) -> ``future_stamp``.
     An accepted stamp advances the ``reference``.
+
+    ``msg`` is a JointState or its serialized form (``bytes`` from a ``raw=True``
+    subscription: the hot data path). Serialized messages are read in place
+    (:mod:`.cdr`); their name list is compared as bytes with the expected one, and
+    only decoded when it differs. Bytes that are not a readable JointState ->
+    ``malformed``. After a ``non_finite`` drop, :attr:`rejected_values` holds the
+    offending values.
     """
 
     def __init__(self, names: Sequence[str], *, field: str, counter: DropCounter,
@@ -171,6 +183,8 @@ class ChannelDecoder:
         self._perm_cache: dict[tuple[str, ...], np.ndarray] = {}
         self.last_stamp_ns: int | None = None
         self.accepted = 0
+        self.rejected_values: np.ndarray | None = None
+        self._names_section = cdr.JointStateTemplate(self.names, field=field).names_section
 
     def reset(self) -> None:
         self.last_stamp_ns = None
@@ -187,17 +201,42 @@ class ChannelDecoder:
                 self._perm_cache[msg_names] = perm
         return perm
 
+    def _fields(self, msg) -> tuple[int, int, "tuple[str, ...] | None", Any] | None:
+        """``(stamp_ns, value count, names or None when they are the expected ones,
+        value source)`` of a message or its serialized form; None: malformed."""
+        if isinstance(msg, (bytes, bytearray, memoryview)):
+            parsed = cdr.parse_joint_state(msg)
+            if parsed is None:
+                try:
+                    msg = deserialize_message(bytes(msg), JointState)
+                except Exception:  # noqa: BLE001 - not a JointState at all
+                    return None
+            else:
+                names = None if parsed.names_bytes() == self._names_section else parsed.names()
+                return parsed.stamp_ns, parsed.count(self.field), names, parsed
+        names = tuple(msg.name)
+        return (stamp_to_ns(msg.header.stamp), len(getattr(msg, self.field)),
+                None if names == self.names else names, msg)
+
+    def _values(self, source) -> np.ndarray:
+        if isinstance(source, cdr.ParsedJointState):
+            return source.values(self.field)
+        return np.array(getattr(source, self.field), dtype=np.float64)
+
     def decode(self, msg, *, now_ns: int | None = None) -> tuple[int, np.ndarray] | None:
         """Return ``(stamp_ns, values)`` (a fresh float64 array) or None (counted)."""
-        raw = getattr(msg, self.field)
+        fields = self._fields(msg)
+        if fields is None:
+            self.counter.drop("malformed")
+            return None
+        stamp, count, msg_names, source = fields
         n_expected = len(self.names)
-        msg_names = msg.name
-        if len(raw) != n_expected:
+        if count != n_expected:
             self.counter.drop("wrong_length")
             return None
-        values = np.array(raw, dtype=np.float64)
-        if len(msg_names) and tuple(msg_names) != self.names:
-            key = tuple(msg_names)
+        values = self._values(source)
+        if msg_names is not None and len(msg_names):
+            key = msg_names
             if len(key) != n_expected:
                 self.counter.drop("wrong_length")
                 return None
@@ -209,9 +248,9 @@ class ChannelDecoder:
             ordered[perm] = values
             values = ordered
         if not np.all(np.isfinite(values)):
+            self.rejected_values = values
             self.counter.drop("non_finite")
             return None
-        stamp = stamp_to_ns(msg.header.stamp)
         if self.last_stamp_ns is not None and stamp <= self.last_stamp_ns:
             self.counter.drop("stale_stamp")
             return None
@@ -277,19 +316,34 @@ class StampReference:
         return min(limit, self.max_first_ns)
 
 
+def stamp_of(msg) -> int:
+    """``header.stamp`` in nanoseconds of a JointState or its serialized form (-1: unreadable)."""
+    if isinstance(msg, (bytes, bytearray, memoryview)):
+        parsed = cdr.parse_joint_state(msg)
+        return -1 if parsed is None else parsed.stamp_ns
+    return stamp_to_ns(msg.header.stamp)
+
+
 class JointStateEncoder:
-    """Fill a reusable JointState with fixed names and one value field."""
+    """Serialized JointState (``bytes`` for ``Publisher.publish``) with fixed names and one
+    value field (:class:`.cdr.JointStateTemplate`); :meth:`message` gives the same as a
+    message object."""
 
     def __init__(self, names: Sequence[str], *, field: str) -> None:
-        self.msg = JointState()
-        self.msg.name = [str(n) for n in names]
+        self.template = cdr.JointStateTemplate(names, field=field)
+        self.names = self.template.names
         self.field = field
 
-    def encode(self, stamp_ns: int, values: np.ndarray):
-        set_stamp(self.msg.header.stamp, stamp_ns)
-        setattr(self.msg, self.field,
-                array.array("d", np.ascontiguousarray(values, dtype=np.float64).tobytes()))
-        return self.msg
+    def encode(self, stamp_ns: int, values: np.ndarray) -> bytes:
+        """Serialized message, shape of ``values``: ``(len(names),)``."""
+        return self.template.encode(stamp_ns, values)
+
+    def message(self, stamp_ns: int, values: np.ndarray) -> JointState:
+        msg = JointState()
+        msg.name = list(self.names)
+        set_stamp(msg.header.stamp, stamp_ns)
+        setattr(msg, self.field, array.array("d", np.ascontiguousarray(values, dtype=np.float64).tobytes()))
+        return msg
 
 
 # --------------------------------------------------------------------------------------
@@ -395,7 +449,7 @@ COMMON_PARAMETERS = (
     ParamSpec("ready_topic", "/structctl/ready", "latched std_msgs/String: name of a node ready to run"),
     ParamSpec("done_topic", "plant_done", "latched std_msgs/Bool: the plant finished the run"),
     ParamSpec("realtime_priority", int(os.environ.get("STRUCTCTL_REALTIME_PRIORITY", "0") or 0),
-              "opt-in SCHED_FIFO priority (1..99) of the hot loop thread; 0 = off "
+              "opt-in SCHED_FIFO priority (1..99) of the hot loop thread and of the DDS threads; 0 = off "
               "(default from env STRUCTCTL_REALTIME_PRIORITY)"),
     ParamSpec("cpu_affinity", os.environ.get("STRUCTCTL_CPU_AFFINITY", ""),
               "opt-in CPU list of the hot loop thread, e.g. '1' or '0,1'; empty = any "
@@ -511,6 +565,19 @@ def _json_default(value: Any) -> Any:
 # --------------------------------------------------------------------------------------
 # hot loop: data subscriptions and the periodic tick outside the rclpy executor
 # --------------------------------------------------------------------------------------
+def middleware_threads() -> list[int]:
+    """Native ids of this process's threads that Python did not start (the DDS
+    middleware's), from ``/proc/self/task``; empty where that does not exist."""
+    import threading
+
+    ours = {t.native_id for t in threading.enumerate()}
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return []
+    return [t for t in tids if t not in ours]
+
+
 class HotLoop:
     """A dedicated thread serving a node's data subscriptions and an optional periodic tick.
 
@@ -553,8 +620,8 @@ class HotLoop:
         self.callback_errors = 0
 
     # ---- entities ------------------------------------------------------------------
-    def subscribe(self, msg_type, topic: str, callback, qos):
-        sub = self.helper.create_subscription(msg_type, topic, callback, qos)
+    def subscribe(self, msg_type, topic: str, callback, qos, *, raw: bool = False):
+        sub = self.helper.create_subscription(msg_type, topic, callback, qos, raw=raw)
         self._subs.append((sub, callback))
         return sub
 
@@ -584,6 +651,8 @@ class HotLoop:
 
         if self._thread is not None:
             return
+        # the executor thread must hand the GIL to this one within 200 us, not 5 ms
+        sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_INTERVAL_S))
         self._running = True
         self._thread = threading.Thread(target=self._run, name=f"{self.node.get_name()}_hot", daemon=True)
         self._thread.start()
@@ -617,7 +686,19 @@ class HotLoop:
                 errors.append(f"affinity {sorted(self.cpu_affinity)}: {exc}")
         if self.realtime_priority > 0:
             try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.realtime_priority)))
+                param = os.sched_param(int(self.realtime_priority))
+                os.sched_setscheduler(0, os.SCHED_FIFO, param)
+                # the middleware's threads (DDS receive/listener) hand every message to this
+                # thread: they get the same policy, else a time-shared thread sits in the data path
+                for tid in middleware_threads():
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+                # the executor thread shares the GIL with this one: preempted by a
+                # time-shared process while holding it, it would stall this thread (priority
+                # inversion); it runs FIFO too, below the data path
+                import threading
+
+                os.sched_setscheduler(threading.main_thread().native_id, os.SCHED_FIFO,
+                                      os.sched_param(max(1, int(self.realtime_priority) - 1)))
             except (OSError, AttributeError) as exc:
                 errors.append(f"SCHED_FIFO {self.realtime_priority}: {exc}")
         if errors:
@@ -740,7 +821,8 @@ class StructNode(LifecycleNode):
         (the per-sample data path), else by the executor (latched, slow topics)."""
         qos = qos if qos is not None else self.data_qos()
         if hot:
-            sub = self.hot_loop.subscribe(msg_type, topic, callback, qos)
+            # JointState data arrives serialized (bytes; ChannelDecoder reads them in place)
+            sub = self.hot_loop.subscribe(msg_type, topic, callback, qos, raw=msg_type is JointState)
         else:
             sub = self.create_subscription(msg_type, topic, callback, qos)
         self._entities.append(sub)
@@ -843,6 +925,10 @@ class StructNode(LifecycleNode):
             self.get_logger().error(self.failure_reason)
             return TransitionCallbackReturn.FAILURE
         self.active = True
+        # everything allocated so far (modules, model, design, buffers) leaves the cyclic
+        # collector's generations: its passes during the run only scan per-sample garbage
+        gc.collect()
+        gc.freeze()
         self.hot_loop.start()
         self.get_logger().info("active")
         return TransitionCallbackReturn.SUCCESS

@@ -60,7 +60,7 @@ from structctl_ros.core.supervision import (PLANT_DONE, Fault, SignalCheck, Supe
                                             WatchdogConfig, next_step, recorder_target)
 
 from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, latched_qos,
-                     load_design_param, load_scenario_param, main as node_main, sensor_qos, stamp_to_ns,
+                     load_design_param, load_scenario_param, main as node_main, sensor_qos, stamp_of,
                      _kv)
 
 TRANSITION_IDS = {"configure": Transition.TRANSITION_CONFIGURE,
@@ -351,14 +351,14 @@ class SupervisorNode(StructNode):
         decoded = self.decoders[key].decode(msg, now_ns=limit if self._last_sensor_stamp >= 0 else None)
         if decoded is None:
             if self.drops.counts["non_finite"] > before:
-                self._handle(self.watchdog.update_topic(_now(), key, np.array(getattr(msg, TOPIC_FIELDS[key]))))
+                self._handle(self.watchdog.update_topic(_now(), key, self.decoders[key].rejected_values))
             return None
         return decoded[1]
 
     def _on_data(self, key: str, msg: JointState) -> None:
         if self.sm is None:
             return
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp = stamp_of(msg)
         if key == "command" and stamp <= self._last_zero_stamp:
             return  # our own zero command (or older)
         values = self._decode(key, msg)
