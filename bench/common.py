@@ -131,6 +131,30 @@ def environment() -> dict:
 
 # --------------------------------------------------------------------------- records
 
+WARMUP_S = 0.5  # live benchmarks: latency statistics skip the first half second
+
+
+def latency_stats(latency_s, *, warmup_samples: int) -> dict:
+    """Steady-state statistics of per-sample latencies (NaN: the sample was never answered).
+
+    The first ``warmup_samples`` are left out (first messages on new DDS connections, page
+    faults, caches: the same for both chains of a comparison). Returns
+    ``{latency_s_p50, latency_s_p99, latency_s_max, samples, answered, warmup_samples}``
+    (None figures when nothing was answered).
+    """
+    import numpy as np
+
+    lat = np.asarray(latency_s, dtype=np.float64)[int(warmup_samples):]
+    ok = lat[np.isfinite(lat)]
+    out: dict = {"samples": int(lat.size), "answered": int(ok.size), "warmup_samples": int(warmup_samples)}
+    if ok.size:
+        p50, p99 = np.percentile(ok, [50.0, 99.0])
+        out |= {"latency_s_p50": float(p50), "latency_s_p99": float(p99), "latency_s_max": float(ok.max())}
+    else:
+        out |= {"latency_s_p50": None, "latency_s_p99": None, "latency_s_max": None}
+    return out
+
+
 def figure(name: str, case: str, value: float | None, unit: str, baseline_value: float | None, *,
            baseline: str, target: float | None = None, higher_is_better: bool = True,
            limit: float | None = None, **details) -> dict:

@@ -3,7 +3,8 @@
 :func:`scenario_file` writes a copy of a scenario YAML with another sample rate /
 duration (or an explicit structure) to a temporary directory; :func:`run_suite` runs
 ``python -m structctl_ros.cli run`` on a fresh ROS domain and returns the summary plus
-the plant's final statistics; :func:`sizes` gives the message sizes ``(p, m, ns)`` of a
+the plant's final statistics; :func:`steady_latency` the per-sample latency statistics
+after the warm-up; :func:`sizes` gives the message sizes ``(p, m, ns)`` of a
 scenario for the relay-chain baseline (:mod:`bench.relay_chain`).
 """
 from __future__ import annotations
@@ -69,31 +70,16 @@ def run_suite(config: Path, run_dir: Path, *, duration_s: float, lockstep: bool 
     return {"summary": summary, "plant": plant, "wall_s": wall, "exit_code": proc.returncode}
 
 
-def run_composed(config: Path, run_dir: Path, *, duration_s: float, timeout_s: float = 300.0) -> dict:
-    """plant_sim + ``nodes.composed`` (estimator and controller in one process), real time.
+def steady_latency(run_dir: Path, rate_hz: float) -> dict:
+    """:func:`bench.common.latency_stats` of a real-time run from its ``trace.npz``
+    (per-sample ``command_wall_ns - publish_wall_ns``)."""
+    import numpy as np
 
-    ``structctl run`` only starts separate processes, so this uses its building blocks
-    (params file, environment, start/stop) directly; returns ``{"plant", "done"}``.
-    """
-    from structctl_ros.commands import run as cli_run
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import save_design
+    from .common import WARMUP_S, latency_stats
 
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    scenario = load_scenario(config)
-    design = cli_run.design_for_scenario(scenario)
-    design_path = save_design(design, run_dir / "design.json")
-    nodes = ["estimator", "controller", "plant_sim"]
-    params = cli_run.write_params(run_dir / "params.yaml", config=Path(config).resolve(),
-                                  design=Path(design_path).resolve(), run_dir=run_dir.resolve(),
-                                  law=design.default_law, lockstep=False, duration_s=duration_s, nodes=nodes)
-    env = cli_run.node_environment(domain_id=int(_env()["ROS_DOMAIN_ID"]))
-    procs = {n: cli_run.start_node(n, params, run_dir, env) for n in ("composed", "plant_sim")}
-    try:
-        outcome = cli_run.wait_for_done(procs, run_dir, timeout_s)
-    finally:
-        cli_run.stop_processes(procs)
-    plant_json = run_dir / "plant_sim.json"
-    plant = json.loads(plant_json.read_text())["stats"] if plant_json.exists() else {}
-    return {"plant": plant, "done": outcome["done"]}
+    with np.load(Path(run_dir) / "trace.npz") as trace:
+        n = int(trace["n_done"])
+        pub = trace["publish_wall_ns"][:n].astype(np.int64)
+        cmd = trace["command_wall_ns"][:n].astype(np.int64)
+    latency = np.where(cmd > 0, (cmd - pub) / 1e9, np.nan)
+    return latency_stats(latency, warmup_samples=int(round(WARMUP_S * rate_hz)))

@@ -12,9 +12,10 @@ At 1 kHz the composed variant (``--composed``: estimator and controller in one p
 the estimate handed over by a direct call -- two DDS hops instead of three) runs in both
 modes too (``composed``, ``composed rt``) against the same relay chain.
 
-Figures: latency p50, p99 and max per case; ``ratio = relay / ours`` (>= 1/1.2 meets the
+Figures: latency p50, p99 and max per case over the steady state (both chains leave out
+their first ``bench.common.WARMUP_S`` = 0.5 s; the max with the warm-up is beside, and the
+unanswered samples are counted); ``ratio = relay / ours`` (>= 1/1.2 meets the
 target "ours <= 1.2 x relay"); the absolute target p99 < 1 ms at 1 kHz is the record's ``limit`` (``limit_met``).
-The plant's latency percentiles cover the last 8192 samples, the max the whole run.
 """
 from __future__ import annotations
 
@@ -22,12 +23,12 @@ import tempfile
 from pathlib import Path
 
 from .common import figure
-from .live_chain import run_suite, scenario_file, sizes
+from .live_chain import run_suite, scenario_file, sizes, steady_latency
 from .relay_chain import run_chain
 
 NAME = "p1_latency"
 RATES_HZ = (100, 500, 1000, 2000)
-DURATION_S = 5.0
+DURATION_S = 10.0
 SMOKE_RATES_HZ = (1000,)
 SMOKE_DURATION_S = 1.0
 COMPOSED_RATE_HZ = 1000
@@ -42,12 +43,20 @@ MODES = (("", (), 0), (" rt", ("--realtime-priority", str(RT_PRIORITY)), RT_PRIO
 
 def measure(rate_hz: float, duration_s: float, tmp: Path, *, label: str, extra: tuple[str, ...],
             priority: int) -> tuple[dict, dict, dict]:
-    """(our plant stats, relay plant stats, our run summary) of one case."""
+    """(our plant stats, relay plant stats, our run summary) of one case; the latency
+    figures are the steady-state ones (after ``WARMUP_S``), for both chains alike."""
     name = f"two_mass_{rate_hz:g}hz{label.replace(' ', '_')}"
     config = scenario_file(tmp, rate_hz=rate_hz, duration_s=duration_s + 1.0, name=name)
-    ours = run_suite(config, tmp / f"run_{name}", duration_s=duration_s, extra=("--no-supervisor", *extra))
+    run_dir = tmp / f"run_{name}"
+    ours = run_suite(config, run_dir, duration_s=duration_s, extra=("--no-supervisor", *extra))
     relay = run_chain(rate_hz, duration_s, sizes(config), realtime_priority=priority)
-    return ours["plant"], relay, ours["summary"]
+    plant = dict(ours["plant"])
+    plant["latency_s_max_with_warmup"] = plant.get("latency_s_max")
+    relay = dict(relay) | {"latency_s_max_with_warmup": relay.get("latency_s_max")}
+    if (run_dir / "trace.npz").exists():
+        plant |= steady_latency(run_dir, rate_hz)
+    relay |= relay.get("steady", {})
+    return plant, relay, ours["summary"]
 
 
 def records(rate_hz: float, ours: dict, relay: dict, summary: dict, *, label: str = "",
@@ -61,6 +70,10 @@ def records(rate_hz: float, ours: dict, relay: dict, summary: dict, *, label: st
                    "late_commands": ours.get("late_commands"), "healthy": summary.get("healthy"),
                    "deadline_misses": ours.get("deadline_misses"),
                    "baseline_deadline_misses": relay.get("deadline_misses"),
+                   "answered": ours.get("answered"), "baseline_answered": relay.get("answered"),
+                   "warmup_samples": ours.get("warmup_samples"),
+                   "max_with_warmup": ours.get("latency_s_max_with_warmup"),
+                   "baseline_max_with_warmup": relay.get("latency_s_max_with_warmup"),
                    "scheduling_error": ours.get("scheduling_error"),
                    "baseline_scheduling_error": relay.get("scheduling_error"),
                    "baseline_status": "ok" if base is not None else "failed"}

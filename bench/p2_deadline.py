@@ -15,6 +15,10 @@ same time, time-shared for the first variant and with every thread SCHED_FIFO 50
 ``rt`` ones; ``ratio = relay / ours`` (None when ours has no miss); the absolute target is
 a fraction < 0.1 % (the record's ``limit``, ``limit_met``). Command timeouts (safe mode) and late commands are
 recorded.
+
+Platform floor (record ``tick_loop_miss_fraction``, per rate and scheduling mode): a bare
+Python loop ticking on the same absolute deadlines with no ROS and no work
+(:mod:`bench.tick_floor`), run alone for the same duration. No chain can miss less.
 """
 from __future__ import annotations
 
@@ -24,6 +28,7 @@ from pathlib import Path
 from .common import figure
 from .live_chain import run_suite, scenario_file, sizes
 from .relay_chain import run_chain
+from .tick_floor import run_floor
 
 NAME = "p2_deadline"
 RATES_HZ = (1000, 2000)
@@ -59,6 +64,8 @@ def run(smoke: bool) -> list[dict]:
         for rate in (SMOKE_RATES_HZ if smoke else RATES_HZ):
             config = scenario_file(tmp, rate_hz=rate, duration_s=duration + 1.0, name=f"two_mass_{rate}hz")
             relays: dict[int, dict] = {}
+            for prio in sorted({v[2] for v in variants}):
+                out.append(floor_record(rate, duration, prio, run_floor(rate, duration, realtime_priority=prio)))
             for i, (label, extra, prio, rates) in enumerate(variants):
                 if rate not in rates:
                     continue
@@ -88,3 +95,14 @@ def record(rate: float, duration: float, label: str, ours: dict, relay: dict, pr
                   scheduling_error=plant.get("scheduling_error"),
                   baseline_scheduling_error=relay.get("scheduling_error"),
                   baseline_status="ok" if base is not None else "failed")
+
+
+def floor_record(rate: float, duration: float, priority: int, floor: dict) -> dict:
+    """The platform floor (:mod:`bench.tick_floor`): a bare tick loop's miss fraction."""
+    label = f" SCHED_FIFO {priority}" if priority else ""
+    return figure("tick_loop_miss_fraction", f"{rate} Hz, {duration:g} s{label}, bare loop, no ROS",
+                  _fraction(floor), "1", None, baseline="none: this is the platform floor the chains are read against",
+                  limit=TARGET_FRACTION, rate_hz=rate, duration_s=duration, realtime_priority=priority,
+                  ticks=floor.get("period_s_count"), deadline_misses=floor.get("deadline_misses"),
+                  period_s_max=floor.get("period_s_max"), period_s_p999=floor.get("period_s_p999"),
+                  scheduling_error=floor.get("scheduling_error"), baseline_status="none")

@@ -160,6 +160,9 @@ def _plant(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], out_p
         rclpy.spin_once(node, timeout_sec=0.05)
     period = np.diff(ticks) / NS
     stats = _stats(latency, period, 1.0 / rate_hz)
+    from bench.common import WARMUP_S, latency_stats
+
+    stats["steady"] = latency_stats(latency, warmup_samples=int(round(WARMUP_S * rate_hz)))
     span = (pub_ns[n - 1] - pub_ns[0]) / NS
     stats["rtf"] = (n - 1) / rate_hz / span if n > 1 and span > 0 else None
     if scheduling_error:

@@ -34,17 +34,24 @@ def test_live_benchmarks_smoke(tmp_path, ros_domain):
         for rec in doc["records"]:
             for field in FIELDS:
                 assert field in rec, (name, field)
-            for key in ("value", "baseline_value"):
+            floor = rec["name"] == "tick_loop_miss_fraction"  # the platform floor: no baseline
+            assert floor == (rec.get("baseline_status") == "none"), rec
+            for key in ("value",) if floor else ("value", "baseline_value"):
                 assert isinstance(rec[key], (int, float)) and math.isfinite(rec[key]) and rec[key] >= 0, \
                     (name, rec["case"], key, rec[key])
     p1 = json.loads((tmp_path / "p1_latency.json").read_text())["records"]
     assert {r["name"] for r in p1} == {"latency_p50", "latency_p99", "latency_max"}
     assert all(r["value"] > 0 and r["baseline_value"] > 0 for r in p1)
+    # steady-state latency from the per-sample arrival times, warm-up left out, both chains
+    assert all(r["warmup_samples"] == 500 and 0 < r["answered"] <= 500 for r in p1)  # 1 s at 1 kHz
+    assert all(r["baseline_answered"] > 0 for r in p1)
     # both scheduling modes ran, and the absolute targets are carried by the records
     assert {r["realtime_priority"] for r in p1} == {0, 50}
     assert {r["limit"] for r in p1 if r["name"] == "latency_p99"} == {1e-3}
     p2 = json.loads((tmp_path / "p2_deadline.json").read_text())["records"]
     assert {r["realtime_priority"] for r in p2} == {0, 50}
     assert all(r["limit"] == 1e-3 and r["limit_met"] == (r["value"] < 1e-3) for r in p2)
+    floors = [r for r in p2 if r["name"] == "tick_loop_miss_fraction"]
+    assert {r["realtime_priority"] for r in floors} == {0, 50} and all(r["ticks"] == 2000 for r in floors)
     p5 = json.loads((tmp_path / "p5_lockstep_rtf.json").read_text())["records"]
     assert all(r["rtf"] > 0 and r["baseline_rtf"] > 0 and r["offline_rtf"] > 0 for r in p5)

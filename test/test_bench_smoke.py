@@ -37,3 +37,16 @@ def test_smoke_run_writes_results_and_summary(tmp_path):
     for rec in kalman:
         assert rec["max_estimate_rel_diff"] <= 1e-9 and rec["estimates_equal"] is True
         assert rec["value"] > 0 and rec["baseline_value"] > 0 and rec["ratio"] > 0
+
+
+def test_latency_stats_leave_out_warmup_and_unanswered_samples():
+    import numpy as np
+
+    from bench.common import latency_stats
+
+    latency = np.r_[np.full(5, 1.0), np.linspace(0.001, 0.002, 101), np.nan, np.nan]
+    out = latency_stats(latency, warmup_samples=5)
+    assert out["samples"] == 103 and out["answered"] == 101 and out["warmup_samples"] == 5
+    assert out["latency_s_p50"] == 0.0015 and out["latency_s_max"] == 0.002
+    assert abs(out["latency_s_p99"] - 0.00199) < 1e-12
+    assert latency_stats(np.full(3, np.nan), warmup_samples=0)["latency_s_p99"] is None

@@ -325,7 +325,7 @@ def procs(tmp_path, ros_domain):
     pytest.param("config/two_mass.yaml", 0.5, (), id="two_mass"),
     pytest.param("config/ten_story_el_centro.yaml", 0.4, (), id="ten_story"),
     # unsupervised, no bag: the local controller is the estimate's only reader, as in
-    # bench/live_chain.run_composed (the estimator's readiness must count it)
+    # the bench's `--composed --no-supervisor` runs (the estimator's readiness must count it)
     pytest.param("config/two_mass.yaml", 0.5, ("--no-supervisor",), id="two_mass_unsupervised"),
 ])
 def test_composed_lockstep_run_equals_offline_and_is_fused(procs, tmp_path, config, duration_s, extra):

@@ -43,6 +43,15 @@ def test_realtime_loop_reports_timing(procs, tmp_path):
     assert isinstance(timing["deadline_misses"], int) and timing["deadline_misses"] >= 0
     assert plant["period_s_count"] == 2500  # n + 1 ticks: open sample 0 .. close sample n-1
     assert plant["latency_s_count"] > 0
+    # the trace holds the per-sample arrival of each answering command (the bench's latency)
+    import numpy as np
+
+    with np.load(run_dir / "trace.npz") as trace:
+        pub, cmd = trace["publish_wall_ns"], trace["command_wall_ns"]
+    answered = cmd > 0
+    assert int(answered.sum()) == plant["latency_s_count"]
+    assert np.all(cmd[answered] > pub[answered])
+    assert abs(float(np.max(cmd[answered] - pub[answered])) / 1e9 - timing["latency_s_max"]) < 1e-6
     # the exit code and the verdict agree with the safety counters
     safe_mode = summary["safety"]["command_timeouts"] or summary["safety"]["controller_update_failures"]
     assert summary["healthy"] == (not summary["problems"])

@@ -1099,7 +1099,8 @@ def main(node_cls: type | Sequence[type], argv: Sequence[str] | None = None, *,
     Everything from ``--ros-args`` on is passed to rclpy. SIGINT/SIGTERM stop the
     node(s) cleanly: the final statistics are written to ``run_dir`` before exit.
     Composed nodes keep their own names (parameters ``<node>: ros__parameters:``) and
-    hot loops; data between them stays in the process (DDS intra-process delivery).
+    hot loops; topics between them stay in the process (DDS intra-process delivery)
+    unless ``wire`` connects them by direct calls.
     ``wire(nodes)``, when given, is called once the nodes exist and before they are
     configured (composition: connect one node's output directly to another's input).
     """

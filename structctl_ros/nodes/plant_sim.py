@@ -23,7 +23,9 @@ then steps at once: deterministic, as fast as the chain allows.
 
 After ``n_steps`` (or ``duration_s``) the plant publishes ``plant_done`` (latched Bool),
 a diagnostics message ``done``, and writes ``<run_dir>/trace.npz`` (``t``, ``y``, ``u``,
-``x``, ``w``) and ``<run_dir>/plant_sim.json``.
+``x``, ``w``; monotonic wall times ``publish_wall_ns`` of each sample and
+``command_wall_ns`` of the arrival of the command answering it, 0 if none: the
+per-sample latency) and ``<run_dir>/plant_sim.json``.
 """
 from __future__ import annotations
 
@@ -120,11 +122,13 @@ class PlantSim(StructNode):
         self.u = np.zeros((n, self.m))
         self.x = np.zeros((n + 1, self.ns))
         self.pub_wall_ns = np.zeros(n, dtype=np.int64)
+        self.cmd_wall_ns = np.zeros(n, dtype=np.int64)  # arrival of the command answering k (0: none)
         self.stamps = np.array([sample_stamp_ns(k, sc.dt_s) for k in range(n)], dtype=np.int64)
         self._reset_run()
 
     def _reset_run(self) -> None:
         self.plant.reset()
+        self.cmd_wall_ns[:] = 0
         self.k = 0
         self.started = False
         self.done = False
@@ -264,7 +268,9 @@ class PlantSim(StructNode):
         if np.any(clipped != values):
             self.counts["clipped_commands"] += 1
         self.cmd_value, self.cmd_index = clipped, index
-        self.timing.latency.add((time.monotonic_ns() - int(self.pub_wall_ns[index])) / NS_PER_S)
+        now = time.monotonic_ns()
+        self.cmd_wall_ns[index] = now
+        self.timing.latency.add((now - int(self.pub_wall_ns[index])) / NS_PER_S)
         if self.lockstep:
             if self.waiting and index == self.k:
                 self._end_sample(clipped)
@@ -296,7 +302,8 @@ class PlantSim(StructNode):
         sc = self.scenario
         buf = io.BytesIO()
         np.savez(buf, t=self.t, y=self.y, u=self.u, x=self.x, w=sc.disturbance[: self.n],
-                 stamp_ns=self.stamps, publish_wall_ns=self.pub_wall_ns, n_done=self.k,
+                 stamp_ns=self.stamps, publish_wall_ns=self.pub_wall_ns,
+                 command_wall_ns=self.cmd_wall_ns, n_done=self.k,
                  dt_s=self.dt_s, lockstep=self.lockstep, config_sha256=sc.config_sha256,
                  sensor_names=np.array([s.name for s in sc.sensors]),
                  actuator_names=np.array([a.name for a in sc.actuators]))
