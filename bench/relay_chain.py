@@ -193,7 +193,6 @@ def run_chain(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], *,
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(1 + (os.getpid() * 11 + int(time.time() * 1000)) % 101)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")  # both chains: what `structctl run` uses
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
     size_arg = ",".join(str(s) for s in sizes)

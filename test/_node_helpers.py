@@ -18,9 +18,6 @@ def node_env() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    from structctl_ros.commands.run import DDS_TRANSPORTS
-
-    env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", DDS_TRANSPORTS)  # as `structctl run` does
     env["PYTHONUNBUFFERED"] = "1"
     return env
 

@@ -318,18 +318,10 @@ def realtime_params(nodes: list[str], priority: int) -> dict[str, dict]:
     return {node: {"realtime_priority": int(priority)} for node in nodes if node in NODES}
 
 
-# Fast DDS's shared-memory transport: a process killed while writing into a reader's port
-# stalls every other writer to that port for about a second (the port's health watchdog):
-# one SIGKILLed node made the supervisor see ALL topics stale. UDP on loopback has no such
-# shared state and costs about the same here (bench figures are measured with it).
-DDS_TRANSPORTS = "UDPv4"
-
-
 def node_environment(domain_id: int | None = None) -> dict[str, str]:
     """Environment for the node processes: domain id (``domain_id``, else
     ``$ROS_DOMAIN_ID``, else a fresh one), localhost discovery unless the user set
-    ``ROS_AUTOMATIC_DISCOVERY_RANGE``, Fast DDS transports :data:`DDS_TRANSPORTS` unless the
-    user set ``FASTDDS_BUILTIN_TRANSPORTS``, import paths."""
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE``, import paths."""
     env = dict(os.environ)
     if domain_id is not None:
         # FastDDS port arithmetic: 7400 + 250 * id + ... must stay below 65536 (0..232)
@@ -339,7 +331,6 @@ def node_environment(domain_id: int | None = None) -> dict[str, str]:
     elif not env.get("ROS_DOMAIN_ID"):
         env["ROS_DOMAIN_ID"] = str(1 + (os.getpid() * 13 + int(time.time())) % 101)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", DDS_TRANSPORTS)
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     paths = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
     if str(REPO_ROOT) not in paths:
