@@ -9,11 +9,7 @@ advances ``x_{k+1}`` with the command ``u_k`` held.
 Real-time mode: ticks at ``rate_hz * realtime_factor`` on absolute deadlines, run by the
 node's hot loop thread (``common.HotLoop``: wait for commands until just before the
 deadline, spin to it, publish from that thread); at each tick the latest command
-received is applied (ZOH). The first command answering the open sample ``k`` fixes
-``u_k`` (a later one with the same stamp is dropped as stale), so ``applied`` of sample
-``k+1`` is published at once, before the tick: the estimator then has it when ``y_{k+1}``
-arrives and only ``sensors`` is on the loop's critical path. Without such a command the
-tick publishes ``applied`` as in lockstep. A command older than ``command_timeout_periods``
+received is applied (ZOH). A command older than ``command_timeout_periods``
 samples is replaced by zero force (counted: ``command_timeouts``); a command that did not
 answer the previous sample in time is counted as ``late_commands``.
 
@@ -136,7 +132,6 @@ class PlantSim(StructNode):
         self.u_held = np.zeros(self.m)
         self.cmd_value = np.zeros(self.m)
         self.cmd_index = -1
-        self.applied_sent_k = -1  # real time: the sample whose applied went out early
         self.x[0] = self.plant.state
         self.timing = LoopTiming(self.tick_period_s if not self.lockstep else 0.0)
         self.counts = {"command_timeouts": 0, "late_commands": 0, "lockstep_timeouts": 0,
@@ -198,8 +193,7 @@ class PlantSim(StructNode):
         if self.pub_clock is not None:
             set_stamp(self.clock_msg.clock, stamp)
             self.pub_clock.publish(self.clock_msg)
-        if self.applied_sent_k != k:
-            self.pub_applied.publish(self.enc_applied.encode(stamp, self.u_held))
+        self.pub_applied.publish(self.enc_applied.encode(stamp, self.u_held))
         self.pub_sensors.publish(self.enc_sensors.encode(stamp, self.y[k]))
         if self.publish_truth:
             self.pub_truth.publish(self.enc_truth.encode(stamp, self.plant.state))
@@ -278,10 +272,6 @@ class PlantSim(StructNode):
                     self._begin_sample()
             else:
                 self.counts["late_commands"] += 1
-        elif self.waiting and index == self.k and index + 1 < self.n:
-            # u_k is fixed: applied of sample k+1 (held over [t_k, t_k+1)) goes out now
-            self.pub_applied.publish(self.enc_applied.encode(int(self.stamps[index + 1]), clipped))
-            self.applied_sent_k = index + 1
 
     # ---- end of run ----------------------------------------------------------------
     def _finish(self) -> None:
