@@ -161,3 +161,17 @@ class RosClient:
 
 def read_json(path: Path) -> dict:
     return json.loads(Path(path).read_text())
+
+
+def multi_law_design_arguments(config: Path):
+    """``(scenario, plant, kwargs)`` of ``config`` for a design with lqr (default) + imsc +
+    output_feedback (output gain on the second sensor), as the node tests use it."""
+    import numpy as np
+
+    from structctl_ros.core.config import load_scenario
+    from structctl_ros.core.scenario import design_arguments
+
+    scenario = load_scenario(config)
+    plant, kwargs = design_arguments(scenario)
+    kwargs.update(method="lqr", extra_laws=["imsc", "output_feedback"], output_gain=np.array([[0.0, 200.0]]))
+    return scenario, plant, kwargs

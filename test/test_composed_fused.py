@@ -18,7 +18,7 @@ import json
 import numpy as np
 import pytest
 
-from _node_helpers import REPO, Processes, RosClient, read_json, run_cli
+from _node_helpers import REPO, Processes, RosClient, multi_law_design_arguments, read_json, run_cli
 
 TWO_MASS = REPO / "config/two_mass.yaml"
 
@@ -29,13 +29,9 @@ TWO_MASS = REPO / "config/two_mass.yaml"
 @pytest.fixture(scope="module")
 def design_file(tmp_path_factory):
     """two_mass design with lqr (default) + imsc + output_feedback."""
-    from structctl_ros.core.config import load_scenario
     from structctl_ros.core.control.design import design_from_model, save_design
-    from structctl_ros.core.scenario import design_arguments
 
-    scenario = load_scenario(TWO_MASS)
-    plant, kwargs = design_arguments(scenario)
-    kwargs.update(method="lqr", extra_laws=["imsc", "output_feedback"], output_gain=np.array([[0.0, 200.0]]))
+    _, plant, kwargs = multi_law_design_arguments(TWO_MASS)
     path = save_design(design_from_model(plant, **kwargs), tmp_path_factory.mktemp("design") / "d.json")
     return path
 

@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from _node_helpers import REPO, Processes, RosClient, node_env
+from _node_helpers import REPO, Processes, RosClient, multi_law_design_arguments, node_env
 
 CONFIG = REPO / "config/two_mass.yaml"
 
@@ -19,13 +19,9 @@ CONFIG = REPO / "config/two_mass.yaml"
 @pytest.fixture(scope="module")
 def designs(tmp_path_factory):
     """A design with lqr + imsc + output_feedback, and one made for another config hash."""
-    from structctl_ros.core.config import load_scenario
     from structctl_ros.core.control.design import design_from_model, save_design
-    from structctl_ros.core.scenario import design_arguments
 
-    scenario = load_scenario(CONFIG)
-    plant, kwargs = design_arguments(scenario)
-    kwargs.update(method="lqr", extra_laws=["imsc", "output_feedback"], output_gain=np.array([[0.0, 200.0]]))
+    scenario, plant, kwargs = multi_law_design_arguments(CONFIG)
     d = tmp_path_factory.mktemp("designs")
     good = save_design(design_from_model(plant, **kwargs), d / "good.json")
     kwargs["config_sha256"] = "ab" * 32
