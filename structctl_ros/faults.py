@@ -284,20 +284,32 @@ def detection(probe: Probe, t0: float, sources: tuple[str, ...], dt_s: float, wa
 
 def safe_command(probe: Probe, k_last_cmd: int, *, timeout_s: float = 30.0) -> dict:
     """First sample after ``k_last_cmd`` whose applied force is exactly zero (the plant's
-    applied message of stamp k carries u_{k-1}). ``safe_after_periods`` counts from the
-    last sample the controller answered."""
+    applied message of stamp k carries u_{k-1}).
+
+    ``safe_after_periods`` counts from the last command the *plant* applied: the last change
+    of the held force before the zero (``u_j != u_{j-1}``; under ZOH a repeated force is a
+    command that did not come), or ``k_last_cmd`` if that is later. The probe's last command
+    can lag the plant's by a sample or two: a command in flight at a SIGKILL can reach the
+    plant and not the probe, and the probe reads ``k_last_cmd`` while its executor may still
+    be taking earlier messages. ``plant_ahead_of_probe`` says by how many samples.
+    """
+    def forces() -> dict[int, tuple[float, ...]]:
+        return {probe.k(stamp) - 1: u for _, stamp, u in list(probe.samples["applied"])}
+
     def first_zero():
-        for _, stamp, u in list(probe.samples["applied"]):
-            j = probe.k(stamp) - 1
-            if j > k_last_cmd and not _nonzero(u):
-                return j
-        return None
+        held = forces()
+        return min((j for j, u in held.items() if j > k_last_cmd and not _nonzero(u)), default=None)
     try:
-        j = probe.wait(lambda: (lambda v: v is not None and v + 1)(first_zero()), "zero applied force",
-                       timeout_s) - 1
+        j_zero = probe.wait(lambda: (lambda v: v is not None and v + 1)(first_zero()), "zero applied force",
+                            timeout_s) - 1
     except SimulationError:
         return {"safe_applied": False, "safe_after_periods": None}
-    return {"safe_applied": True, "safe_after_periods": j - k_last_cmd}
+    held = forces()
+    changes = [j for j in range(k_last_cmd + 1, j_zero)
+               if j in held and j - 1 in held and held[j] != held[j - 1] and _nonzero(held[j])]
+    k_ref = max([k_last_cmd, *changes])
+    return {"safe_applied": True, "safe_after_periods": j_zero - k_ref,
+            "plant_ahead_of_probe": k_ref - k_last_cmd}
 
 
 def last_answered(probe: Probe) -> int:

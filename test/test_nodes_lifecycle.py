@@ -209,9 +209,14 @@ def test_plant_drops_future_and_malformed_commands(procs, client, designs):
     from structctl_ros.nodes.common import sensor_qos, set_stamp
 
     sensors: list[int] = []
+    applied: list[list[float]] = []
     client.node.create_subscription(JointState, "sensors", lambda m: sensors.append(1), sensor_qos())
+    client.node.create_subscription(JointState, "applied", lambda m: applied.append(list(m.effort)),
+                                    sensor_qos())
     pub = client.node.create_publisher(JointState, "command", sensor_qos())
-    procs.node("plant_sim", _params(designs, lockstep=True, lockstep_timeout_s=600.0), autostart=True)
+    # the probe's readers counted: y_0 is published once, on a volatile topic
+    procs.node("plant_sim", _params(designs, lockstep=True, lockstep_timeout_s=600.0,
+                                    min_output_subscribers=1), autostart=True)
     _wait_matched(client, pub)
     assert client.spin_until(lambda: len(sensors) >= 1)   # y_0 published, plant waits for u_0
 
@@ -233,6 +238,8 @@ def test_plant_drops_future_and_malformed_commands(procs, client, designs):
     assert client.diag_values("plant_sim")["samples"] == "0"
     send([1.0], 0)                   # the valid answer to y_0: the plant steps
     assert client.spin_until(lambda: len(sensors) >= 2)
+    assert client.spin_until(lambda: len(applied) >= 2)
+    assert applied[:2] == [[0.0], [1.0]]   # applied of sample k carries u_{k-1}: none, then u_0
 
 
 def build_state_names(designs):

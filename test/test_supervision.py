@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from structctl_ros.core.errors import ConfigError
-from structctl_ros.core.supervision import (Fault, SignalCheck, SupervisorStateMachine, Watchdog,
-                                            WatchdogConfig, next_step, next_transition)
+from structctl_ros.core.supervision import (Fault, LateCheckGuard, SignalCheck, SupervisorStateMachine,
+                                            Watchdog, WatchdogConfig, next_step, next_transition)
 
 DT = 0.001
 NODES = ("estimator", "controller", "plant_sim")
@@ -45,6 +45,53 @@ def test_stale_topic_detected_after_n_periods_not_before():
     wd.update_topic(last + 21 * DT, "sensors", [0.0, 0.0])
     assert ("stale", "sensors") not in wd.active
     assert ("stale", "command") in wd.active
+
+
+POLL = 2 * DT
+
+
+def _guarded_check(wd: Watchdog, guard: LateCheckGuard, t: float) -> list[Fault]:
+    return wd.check(t) if guard.admit(t) else []
+
+
+def test_late_check_waits_for_the_queued_messages():
+    """The checker stalls for 3x the stale limit while data keeps flowing; the messages
+    are taken after the late tick (as an executor does): no fault."""
+    wd, guard = make_watchdog(), LateCheckGuard(5 * DT)
+    t = 0.0
+    for _ in range(10):
+        wd.update_topic(t, "sensors", [0.0, 0.0])
+        wd.update_topic(t, "command", [0.0])
+        assert _guarded_check(wd, guard, t) == []
+        t += POLL
+    t_late = t + 30 * DT
+    assert _guarded_check(wd, guard, t_late) == []          # deferred, not judged
+    assert guard.deferred == 1 and guard.gap_max_s == pytest.approx(30 * DT + POLL)
+    for _ in range(30):                                       # the queue, taken now
+        wd.update_topic(t_late, "sensors", [0.0, 0.0])
+        wd.update_topic(t_late, "command", [0.0])
+    assert _guarded_check(wd, guard, t_late + POLL) == []
+    assert wd.active == {}
+
+
+def test_late_check_still_detects_a_real_silence_one_check_later():
+    wd, guard = make_watchdog(), LateCheckGuard(5 * DT)
+    wd.update_topic(0.0, "sensors", [0.0, 0.0])
+    wd.update_topic(0.0, "command", [0.0])
+    assert _guarded_check(wd, guard, 0.0) == []
+    assert _guarded_check(wd, guard, 30 * DT) == []            # late: deferred once
+    faults = _guarded_check(wd, guard, 30 * DT + POLL)        # nothing came: stale
+    assert sorted(f.source for f in faults) == ["command", "sensors"]
+    # a checker that is late every time still checks every other call
+    guard2 = LateCheckGuard(5 * DT)
+    verdicts = [guard2.admit(k * 10 * DT) for k in range(7)]
+    assert verdicts == [True, False, True, False, True, False, True]
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf])
+def test_late_check_guard_rejects_bad_gap(bad):
+    with pytest.raises(ConfigError, match="max_gap_s"):
+        LateCheckGuard(bad)
 
 
 def test_topic_that_never_arrives_is_stale_counted_from_reset():

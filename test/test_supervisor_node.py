@@ -143,17 +143,29 @@ class Probe:
                 return value
         raise AssertionError(f"timed out waiting for {what}")
 
-    def call(self, client, request):
-        self.spin_until(client.service_is_ready, f"service {client.srv_name}")
-        future = client.call_async(request)
-        self.spin_until(future.done, f"reply of {client.srv_name}")
-        return future.result()
+    def call(self, client, request, *, resend_after_s: float | None = None):
+        """Reply to ``request``. ``resend_after_s`` (idempotent requests only): send again
+        when no reply came by then -- a request sent while the client still matched only a
+        killed server (its endpoints outlive it until the lease expires) is never delivered
+        to the restarted one (volatile request topic)."""
+        end = time.monotonic() + WAIT_S
+        while True:
+            self.spin_until(client.service_is_ready, f"service {client.srv_name}")
+            future = client.call_async(request)
+            attempt_s = min(resend_after_s or WAIT_S, max(end - time.monotonic(), 0.0))
+            try:
+                self.spin_until(future.done, f"reply of {client.srv_name}", timeout=attempt_s)
+                return future.result()
+            except AssertionError:
+                client.remove_pending_request(future)
+                if resend_after_s is None or time.monotonic() >= end:
+                    raise
 
     def state(self, node: str) -> str | None:
         client = self.get_state[node]
         if not client.service_is_ready():
             return None
-        return self.call(client, GetState.Request()).current_state.label
+        return self.call(client, GetState.Request(), resend_after_s=5.0).current_state.label
 
     def supervisor(self) -> dict[str, str]:
         if self.aggregate is None:
@@ -268,14 +280,16 @@ def test_killed_controller_is_reconfigured_and_rearmed(ros, tmp_path):
             ros.wait_state("running")
         except AssertionError:
             raise AssertionError(suite.logs())
+        t_kill = time.monotonic()   # CLOCK_MONOTONIC: the supervisor's fault clock too
         suite.kill("controller")
         sup = ros.wait_state("safe_mode")
-        faults = json.loads(sup["faults"])
-        # whichever detects it first: commands stop (stale) or the lifecycle service is gone
-        first = faults[-1]
-        assert (first["kind"], first["source"]) in {("stale", "command"), ("node_state", "controller"),
-                                                    ("node_silent", "controller")}, faults
-        assert first["delay_s"] > 0
+        faults = [f for f in json.loads(sup["faults"]) if f["t_s"] >= t_kill]
+        # whichever detects it first: commands stop (stale) or the lifecycle service is gone;
+        # the faults of one check share its time
+        t_first = min(f["t_s"] for f in faults)
+        first = {(f["kind"], f["source"]) for f in faults if f["t_s"] == t_first}
+        assert first & {("stale", "command"), ("node_state", "controller"), ("node_silent", "controller")}, faults
+        assert all(f["delay_s"] > 0 for f in faults)
         suite.start("controller", tag="_restarted")
         try:
             sup = ros.wait_state("running")

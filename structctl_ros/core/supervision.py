@@ -45,7 +45,7 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["Fault", "SignalCheck", "WatchdogConfig", "Watchdog", "SupervisorStateMachine",
+__all__ = ["Fault", "SignalCheck", "WatchdogConfig", "Watchdog", "LateCheckGuard", "SupervisorStateMachine",
            "Decision", "STATES", "RECOVERABLE_KINDS", "FAULT_KINDS", "next_transition",
            "next_step", "describe_poles", "recorder_target"]
 
@@ -317,6 +317,48 @@ class Watchdog:
                 return False
             if any(src == topic for (_, src) in self.active):
                 return False
+        return True
+
+
+class LateCheckGuard:
+    """Admits a periodic freshness check, or defers one that comes late.
+
+    A checker that was itself not running (its process descheduled, its executor busy)
+    cannot tell stale data from its own stall: the messages that arrived meanwhile are
+    still queued behind the check (an executor runs a due timer before the queued
+    subscriptions), so every topic would look silent at once. :meth:`admit` returns False
+    for a check that comes more than ``max_gap_s`` after the previous one, and only once in
+    a row: the next check runs whatever its timing, after the queue was taken, so a
+    checker that is always late still checks every other call (a real fault is detected
+    at most one check period later).
+
+    Parameters
+    ----------
+    max_gap_s : float
+        Largest gap (s) between two checks that still counts as on time, > 0.
+    """
+
+    def __init__(self, max_gap_s: float) -> None:
+        if not (math.isfinite(max_gap_s) and max_gap_s > 0):
+            raise ConfigError("max_gap_s", f"expected a finite value > 0, got {max_gap_s!r}")
+        self.max_gap_s = float(max_gap_s)
+        self.last_s: float | None = None
+        self.deferred = 0          # checks deferred so far
+        self.gap_max_s = 0.0       # largest gap between two checks seen
+        self._deferred_last = False
+
+    def admit(self, t_s: float) -> bool:
+        """True when the check at ``t_s`` should run."""
+        prev, self.last_s = self.last_s, float(t_s)
+        if prev is None:
+            return True
+        gap = self.last_s - prev
+        self.gap_max_s = max(self.gap_max_s, gap)
+        if gap > self.max_gap_s and not self._deferred_last:
+            self._deferred_last = True
+            self.deferred += 1
+            return False
+        self._deferred_last = False
         return True
 
 

@@ -56,7 +56,7 @@ class PlantSim(StructNode):
         ParamSpec("realtime_factor", 1.0, "real time: wall rate = rate_hz * realtime_factor"),
         ParamSpec("wait_for", "", "comma-separated node names to await on ready_topic before sample 0"),
         ParamSpec("publish_truth", True, "publish the plant state on truth_topic"),
-        ParamSpec("min_output_subscribers", 0, "with wait_for: also wait for this many readers of "
+        ParamSpec("min_output_subscribers", 0, "before sample 0 wait for this many readers of "
                                                "applied_topic and sensors_topic (estimator, recorder)"),
     )
 
@@ -154,13 +154,15 @@ class PlantSim(StructNode):
         self.ready_nodes.add(msg.data)
 
     def _links_ready(self) -> bool:
-        if not self.wait_for:
-            return True
+        """Sample 0 goes out only when its readers can hear it (the topics are volatile)."""
         readers = int(self.p("min_output_subscribers"))
         # every reader of applied (estimator, recorder) must also hear sensors from sample 0
-        return (self.wait_for <= self.ready_nodes
-                and self.pub_sensors.get_subscription_count() >= max(1, readers)
-                and self.pub_applied.get_subscription_count() >= readers)
+        if (self.pub_sensors.get_subscription_count() < readers
+                or self.pub_applied.get_subscription_count() < readers):
+            return False
+        if not self.wait_for:
+            return True
+        return self.wait_for <= self.ready_nodes and self.pub_sensors.get_subscription_count() >= 1
 
     def _try_start(self) -> None:
         with self.hot_loop.lock:

@@ -12,6 +12,11 @@ Per poll tick (``poll_period_s``) the node makes ONE pass over the core objects 
 into the :class:`SupervisorStateMachine`; the machine's target states through
 :func:`next_step` into at most one async ``<node>/change_state`` call (chained at once on
 success, so a bring-up does not wait for the poll period). Nothing blocks the executor.
+A tick that comes late (more than ``max(2 poll_period_s, stale limit / 2)`` after the
+previous one: the supervisor itself was descheduled) skips its freshness checks once
+(:class:`LateCheckGuard`; counted ``checks_deferred_late_tick``, largest gap
+``poll_gap_s_max``): the messages that arrived meanwhile are still queued behind the tick,
+and judging before taking them would call every topic stale at once.
 
 Safe mode (``safe_mode_action``):
 ``zero``
@@ -56,8 +61,8 @@ from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
 from structctl_ros.core.errors import ConfigError
-from structctl_ros.core.supervision import (PLANT_DONE, Fault, SignalCheck, SupervisorStateMachine, Watchdog,
-                                            WatchdogConfig, next_step, recorder_target)
+from structctl_ros.core.supervision import (PLANT_DONE, Fault, LateCheckGuard, SignalCheck, SupervisorStateMachine,
+                                            Watchdog, WatchdogConfig, next_step, recorder_target)
 
 from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, latched_qos,
                      load_design_param, load_scenario_param, main as node_main, sensor_qos, stamp_of,
@@ -178,6 +183,8 @@ class SupervisorNode(StructNode):
                                         nodes=tuple(nodes) + ((recorder,) if recorder else ()),
                                         heartbeat_timeout_s=self._positive("heartbeat_timeout_s"))
         self.poll_s = self._positive("poll_period_s")
+        # a tick later than this cannot judge freshness before the queued messages are taken
+        self.check_guard = LateCheckGuard(max(2.0 * self.poll_s, 0.5 * self.wd_config.stale_after_s))
         self.service_timeout_s = self._positive("service_timeout_s")
         self.transition_timeout_s = self._positive("transition_timeout_s")
         self.bringup_timeout_s = self._positive("bringup_timeout_s")
@@ -388,10 +395,11 @@ class SupervisorNode(StructNode):
         self._poll_states(t)
         faults: list[Fault] = []
         state = self.sm.state
-        if state in ("running", "safe_mode"):
+        on_time = self.check_guard.admit(t)   # late tick: take the queued messages first
+        if on_time and state in ("running", "safe_mode"):
             topics = [x for x in self.wd_config.topics if not (self.sm.publishes_zero and x == "command")]
             faults += self.watchdog.check(t, topics=topics)
-        if state in ("armed", "running", "safe_mode"):
+        if on_time and state in ("armed", "running", "safe_mode"):
             faults += self.watchdog.check(t, topics=(), nodes=self.all_nodes)
         if state in ("configuring", "armed") and t - self.state_since > self.bringup_timeout_s:
             late = [f"{n}={self.observed[n]}" for n in self.nodes if self.observed[n] != "active"]
@@ -604,6 +612,8 @@ class SupervisorNode(StructNode):
             "supervisor_state": self.sm.state, "state_reason": self.sm.reason,
             "safe_mode_action": self.action, **self.diag_counts,
             "faults_active": len(self.watchdog.active), "faults_total": len(self.faults),
+            "checks_deferred_late_tick": self.check_guard.deferred,
+            "poll_gap_s_max": self.check_guard.gap_max_s,
             "detection_delay_s_max": max(delays) if delays else float("nan"),
             "faults": json.dumps([{"kind": f.kind, "source": f.source, "detail": f.detail,
                                    "t_s": f.t_s, "delay_s": f.delay_s} for f in recent]),
