@@ -344,6 +344,7 @@ class LateCheckGuard:
         self.max_gap_s = float(max_gap_s)
         self.last_s: float | None = None
         self.deferred = 0          # checks deferred so far
+        self.gap_s = 0.0           # gap before the latest check
         self.gap_max_s = 0.0       # largest gap between two checks seen
         self._deferred_last = False
 
@@ -352,7 +353,7 @@ class LateCheckGuard:
         prev, self.last_s = self.last_s, float(t_s)
         if prev is None:
             return True
-        gap = self.last_s - prev
+        gap = self.gap_s = self.last_s - prev
         self.gap_max_s = max(self.gap_max_s, gap)
         if gap > self.max_gap_s and not self._deferred_last:
             self._deferred_last = True

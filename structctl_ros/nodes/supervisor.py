@@ -396,6 +396,9 @@ class SupervisorNode(StructNode):
         faults: list[Fault] = []
         state = self.sm.state
         on_time = self.check_guard.admit(t)   # late tick: take the queued messages first
+        if not on_time:
+            self.get_logger().warning(f"poll tick {self.check_guard.gap_s:.3g} s after the previous one "
+                                      f"(period {self.poll_s:g} s): freshness checks deferred once")
         if on_time and state in ("running", "safe_mode"):
             topics = [x for x in self.wd_config.topics if not (self.sm.publishes_zero and x == "command")]
             faults += self.watchdog.check(t, topics=topics)
