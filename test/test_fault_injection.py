@@ -11,7 +11,8 @@ applied the zero command, peak response, commands lost, recovery time) and write
 ``<tmp>/figures.json``. The only thresholds are the physical ones of the issue: detection
 within 5 sample periods, the safe (zero) command applied within the plant's command
 timeout (``command_timeout_periods = 5``; the plant zeroes a command older than that, so
-at the latest in period timeout + 1 after the last answered sample), a bounded response
+at the latest in period timeout + 1 after the last command the plant applied -- seen in its
+``applied`` force, since the probe can miss a command in flight at a SIGKILL), a bounded response
 (finite, peak <= 2x the uncontrolled peak over the same samples: zero force is the
 passive uncontrolled structure).
 """
