@@ -290,14 +290,22 @@ def test_killed_controller_is_reconfigured_and_rearmed(ros, tmp_path):
         first = {(f["kind"], f["source"]) for f in faults if f["t_s"] == t_first}
         assert first & {("stale", "command"), ("node_state", "controller"), ("node_silent", "controller")}, faults
         assert all(f["delay_s"] > 0 for f in faults)
+        t_restart = time.monotonic()
         suite.start("controller", tag="_restarted")
         try:
             sup = ros.wait_state("running")
         except AssertionError:
             raise AssertionError(suite.logs())
         assert ros.state("controller") == "active"
-        transitions = [(t["node"], t["transition"]) for t in json.loads(sup["transitions"])]
-        assert transitions[-2:] == [("controller", "configure"), ("controller", "activate")], sup["state_log"] + sup["transitions"]
+
+        def since_restart() -> list[tuple[str, str, bool]]:
+            return [(t["node"], t["transition"], t["ok"]) for t in json.loads(ros.supervisor()["transitions"])
+                    if t["t_s"] >= t_restart]
+        # the change_state reply can come after a get_state poll already saw the node active
+        ros.spin_until(lambda: len(since_restart()) >= 2, "the restarted controller's transitions")
+        # only the new controller process was brought up; the others were never touched
+        assert since_restart() == [("controller", "configure", True), ("controller", "activate", True)], \
+            sup["state_log"] + ros.supervisor()["transitions"]
         log = json.loads(sup["state_log"])
         assert [e["to"] for e in log][-3:] == ["safe_mode", "armed", "running"]
     finally:
