@@ -212,6 +212,9 @@ def test_bring_up_in_order_diagnostics_and_safe_mode(ros, tmp_path):
             sup = ros.wait_state("running")
         except AssertionError:
             raise AssertionError(suite.logs())
+        # the last change_state reply can come after a get_state poll already saw the node active
+        sup = ros.spin_until(lambda: len(json.loads(ros.supervisor()["transitions"])) >= 2 * len(MANAGED)
+                             and ros.supervisor(), "every bring-up transition recorded")
         transitions = [(t["node"], t["transition"], t["ok"]) for t in json.loads(sup["transitions"])]
         assert transitions == ([(n, "configure", True) for n in MANAGED]
                                + [(n, "activate", True) for n in MANAGED])
@@ -236,10 +239,16 @@ def test_bring_up_in_order_diagnostics_and_safe_mode(ros, tmp_path):
         ros.spin_until(lambda: ros.state("controller") == "inactive", "controller inactive")
         mark = time.monotonic()
         ros.commands.clear()
-        ros.spin_until(lambda: len([c for c in ros.commands if c[0] > mark]) >= 50, "zero commands")
-        efforts = np.array([c[2] for c in ros.commands if c[0] > mark])
-        assert np.all(efforts == 0.0)
-        stamps = [c[1] for c in ros.commands if c[0] > mark]
+
+        def zero_run():
+            # a command the controller sent before it went inactive can still be in flight
+            # (no ordering across topics): count from the last non-zero one on
+            after = [c for c in ros.commands if c[0] > mark]
+            last = max((i for i, c in enumerate(after) if any(v != 0.0 for v in c[2])), default=-1)
+            run = after[last + 1:]
+            return run if len(run) >= 50 else None
+        run = ros.spin_until(zero_run, "50 zero commands after the controller's last")  # else: times out
+        stamps = [c[1] for c in run]
         assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
         assert ros.wait_state("safe_mode")
         assert ros.state("plant_sim") == "active" and ros.state("estimator") == "active"
