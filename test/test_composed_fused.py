@@ -376,10 +376,13 @@ def test_composed_process_has_no_estimate_subscription(procs, tmp_path, ros_doma
     try:
         estimates: dict[int, np.ndarray] = {}
         commands: list[tuple[int, np.ndarray]] = []
+        # the probe keeps every sample of the run: lockstep goes as fast as the chain, and a
+        # loaded probe whose executor falls behind must not lose one to its reader's history
+        probe_qos = sensor_qos(depth=4 * n)
         client.node.create_subscription(JointState, "estimate", lambda m: estimates.__setitem__(
-            stamp_to_ns(m.header.stamp), np.array(m.position)), sensor_qos())
+            stamp_to_ns(m.header.stamp), np.array(m.position)), probe_qos)
         client.node.create_subscription(JointState, "command", lambda m: commands.append(
-            (stamp_to_ns(m.header.stamp), np.array(m.effort))), sensor_qos())
+            (stamp_to_ns(m.header.stamp), np.array(m.effort))), probe_qos)
         common = {"config_file": str(TWO_MASS), "design_file": str(design_path), "lockstep": True,
                   "run_dir": str(run_dir)}
         # readers of estimate: the local sink + this probe; of command: the plant + this
