@@ -29,13 +29,23 @@ def _next_domain_id() -> int:
     return 1 + (os.getpid() * 7 + next(_domain_counter)) % 101
 
 
+def pytest_sessionstart(session) -> None:
+    from structctl_ros.dds_shm import remove_zombie_shm
+
+    remove_zombie_shm()   # what earlier, killed runs left in /dev/shm
+
+
 @pytest.fixture
-def ros_domain(monkeypatch) -> int:
-    """A fresh ROS_DOMAIN_ID for this test (also exported to child processes)."""
+def ros_domain(monkeypatch):
+    """A fresh ROS_DOMAIN_ID for this test (also exported to child processes). Afterwards the
+    shared-memory files of the processes it killed are removed (they live in RAM)."""
+    from structctl_ros.dds_shm import remove_zombie_shm
+
     domain = _next_domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    return domain
+    yield domain
+    remove_zombie_shm()
 
 
 @pytest.fixture

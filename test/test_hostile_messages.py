@@ -156,15 +156,21 @@ def test_supervisor_ignores_and_counts_hostile_diagnostics(tmp_path, ros_domain)
         d.wait_running(min_k=20)
         pub = p.publisher(DiagnosticArray, "/diagnostics")
         before = {k: _counter(d, "supervisor", k) for k in ("diagnostics_ignored", "diagnostics_bad_level")}
-        for i in range(N_FLOOD):
+        # flood until N_FLOOD arrays are counted: /diagnostics is keep-last 10, so a loaded
+        # supervisor may never receive some of them (not received = not counted, not a fault)
+        def counted() -> bool:
+            return all(_counter(d, "supervisor", k) - before[k] >= N_FLOOD for k in before)
+        end, sent = time.monotonic() + 30.0, 0
+        while not counted():
+            assert time.monotonic() < end, (f"supervisor counted {[_counter(d, 'supervisor', k) - before[k] for k in before]}"
+                                            f" of {sent} hostile arrays in 30 s")
             arr = DiagnosticArray(status=[
-                DiagnosticStatus(level=bytes([2]), name=f"/intruder{i}", message="x" * 1000,
+                DiagnosticStatus(level=bytes([2]), name=f"/intruder{sent}", message="x" * 1000,
                                  values=[KeyValue(key="k", value="v")] * 50),
                 DiagnosticStatus(level=bytes([200]), name="/controller", message="bad level")])
             pub.publish(arr)
+            sent += 1
             time.sleep(WALL_PERIOD_S / 10)
-        p.wait(lambda: all(_counter(d, "supervisor", k) - before[k] >= N_FLOOD for k in before),
-               "supervisor counting hostile diagnostics", 30.0)
         k1 = p.last_k()
         d.wait_periods(10)
         counts = {k: _counter(d, "supervisor", k) - before[k] for k in before}

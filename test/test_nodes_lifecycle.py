@@ -122,11 +122,14 @@ def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs, co
         stamp_to_ns(m.header.stamp), np.array(m.position)), sensor_qos())
     client.node.create_subscription(JointState, "command", lambda m: commands.append(
         (stamp_to_ns(m.header.stamp), np.array(m.effort))), sensor_qos())
+    # readiness counts the probe among the readers of estimate and command, so the plant
+    # starts only once the probe hears both from the first sample
+    readers = {"min_output_subscribers": 2}
     if composed:
-        procs.node("composed", _params(designs, lockstep=True, law="lqr"), autostart=True)
+        procs.node("composed", _params(designs, lockstep=True, law="lqr", **readers), autostart=True)
     else:
-        procs.node("estimator", _params(designs, lockstep=True), autostart=True)
-        procs.node("controller", _params(designs, lockstep=True, law="lqr"), autostart=True)
+        procs.node("estimator", _params(designs, lockstep=True, **readers), autostart=True)
+        procs.node("controller", _params(designs, lockstep=True, law="lqr", **readers), autostart=True)
     procs.node("plant_sim", _params(designs, lockstep=True, wait_for="estimator,controller"), autostart=True)
     assert client.spin_until(lambda: len(commands) >= 200)
     ok, why = client.set_parameter("controller", "law", "no_such_law")
