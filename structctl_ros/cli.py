@@ -14,7 +14,7 @@ from typing import Sequence
 
 from structctl_ros.core.errors import StructCtlError
 
-SUBCOMMANDS = ("model", "design", "run", "bag", "selftest")
+SUBCOMMANDS = ("model", "design", "run", "bag", "selftest", "shm")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -45,3 +45,12 @@ def test_removes_dead_owners_files_and_keeps_live_ones(tmp_path):
 
 def test_missing_directory_is_nothing_to_do(tmp_path):
     assert remove_zombie_shm(tmp_path / "absent") == 0
+
+
+def test_cli_shm_clean(tmp_path, capsys):
+    from structctl_ros.cli import main
+
+    _touch(tmp_path, "fastdds_0123456789abcdef", "fastdds_0123456789abcdef_el")
+    assert main(["shm", "clean", "--dir", str(tmp_path)]) == 0
+    assert "removed 2 file(s)" in capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == []
