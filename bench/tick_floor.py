@@ -20,10 +20,14 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+# the plant's hot loop defaults (nodes.common.HotLoop spin_margin_ns, LoopTiming deadline_factor),
+# repeated here so that this process imports no ROS at all
 SPIN_MARGIN_NS = 50_000
+DEADLINE_FACTOR = 1.5
 
 
-def tick_loop(rate_hz: float, duration_s: float, priority: int = 0, *, deadline_factor: float = 1.5) -> dict:
+def tick_loop(rate_hz: float, duration_s: float, priority: int = 0, *,
+              deadline_factor: float = DEADLINE_FACTOR) -> dict:
     import numpy as np
 
     error = None

@@ -4,6 +4,7 @@
 applied, also when the probe missed that command (in flight at a SIGKILL)."""
 from __future__ import annotations
 
+from structctl_ros.core.errors import SimulationError
 from structctl_ros.faults import safe_command
 
 DT_S = 0.001
@@ -24,7 +25,7 @@ class RecordedProbe:
     def wait(self, cond, what, timeout_s=0.0):
         value = cond()
         if not value:
-            raise AssertionError(f"{what} never came")
+            raise SimulationError(f"{what} never came")   # as Probe.wait
         return value
 
 

@@ -155,14 +155,12 @@ class PlantSim(StructNode):
 
     def _links_ready(self) -> bool:
         """Sample 0 goes out only when its readers can hear it (the topics are volatile)."""
-        readers = int(self.p("min_output_subscribers"))
+        need = int(self.p("min_output_subscribers"))
+        sensors, applied = self.pub_sensors.get_subscription_count(), self.pub_applied.get_subscription_count()
         # every reader of applied (estimator, recorder) must also hear sensors from sample 0
-        if (self.pub_sensors.get_subscription_count() < readers
-                or self.pub_applied.get_subscription_count() < readers):
+        if sensors < need or applied < need:
             return False
-        if not self.wait_for:
-            return True
-        return self.wait_for <= self.ready_nodes and self.pub_sensors.get_subscription_count() >= 1
+        return not self.wait_for or (self.wait_for <= self.ready_nodes and sensors >= 1)
 
     def _try_start(self) -> None:
         with self.hot_loop.lock:
