@@ -101,6 +101,14 @@ def test_realtime_200hz_bag_holds_every_message(procs, tmp_path):
     summary, run_dir, bag = live_run(procs, tmp_path, config, "--duration", str(n / 200))
     assert not summary["lockstep"]
     check_nothing_lost(run_dir, bag, n, 1 / 200)
+    # applied of sample k is exactly the force the plant held over [t_k-1, t_k): trace u[k-1]
+    trace = load_trace(run_dir)
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/applied"]
+        applied = np.array([reader.deserialize(raw, c.msgtype).effort for c, _, raw in reader.messages(conns)])
+    held = np.vstack([np.zeros((1, trace["u"].shape[1])), trace["u"][:-1]])
+    assert applied.shape == held.shape and np.max(np.abs(held)) > 0
+    np.testing.assert_array_equal(applied, held)
 
 
 def test_composed_lockstep_equals_offline_closed_loop(procs, tmp_path):
