@@ -70,3 +70,13 @@ def ros():
             os.environ.pop(key, None)
         else:
             os.environ[key] = value
+
+
+@pytest.fixture(scope="session")
+def colcon_ws(tmp_path_factory):
+    """The package built once with colcon into a temporary workspace (``_ros2_tools.Workspace``);
+    skips the test when the ROS 2 command-line tools are missing (see ``_ros2_tools``)."""
+    from _ros2_tools import build_workspace, require_ros2
+
+    require_ros2()
+    return build_workspace(tmp_path_factory.mktemp("colcon_ws"))

@@ -398,7 +398,7 @@ def test_composed_process_has_no_estimate_subscription(procs, tmp_path, ros_doma
         assert client.node.count_subscribers("/estimate") == 1
         # control: the probe does see the composed process's hot-loop readers on other topics
         sensor_readers = {i.node_name for i in client.node.get_subscriptions_info_by_topic("/sensors")}
-        assert "estimator_rt" in sensor_readers, sensor_readers
+        assert "_estimator_rt" in sensor_readers, sensor_readers
         writers = {i.node_name for i in client.node.get_publishers_info_by_topic("/estimate")}
         assert writers == {"estimator"}, writers
 

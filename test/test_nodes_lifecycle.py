@@ -139,7 +139,7 @@ def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs, co
     assert ok, why
     assert client.spin_until(lambda: len(commands) >= n_before + 200)
     estimate_readers = {i.node_name for i in client.node.get_subscriptions_info_by_topic("/estimate")}
-    assert ("controller_rt" in estimate_readers) is not composed, estimate_readers
+    assert ("_controller_rt" in estimate_readers) is not composed, estimate_readers
 
     design = load_design(designs["good"])
     sat = Saturation(designs["scenario"].saturation_n)

@@ -47,7 +47,8 @@ RECORDER = "recorder"
 STALE_WALL_S = 1.0   # default freshness limit of the supervisor: max(100 periods, 1 s)
 COMPOSED = "composed"          # estimator + controller in one process
 COMPOSED_NODES = ("estimator", "controller")
-READY_TOPIC = "/structctl/ready"
+READY_TOPIC = "structctl/ready"
+ANY_NAMESPACE = "/**/"   # params-file key prefix: the node in any namespace
 JOINT_STATE = "sensor_msgs/msg/JointState"
 
 
@@ -219,12 +220,14 @@ def supervisor_params(dt_s: float, *, stale_after_periods: float | None = None,
 
 def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: str, lockstep: bool,
                  duration_s: float, nodes: list[str], bag_dir: str | None = None,
-                 supervisor: dict[str, Any] | None = None, extra: dict[str, dict] | None = None) -> Path:
-    """Per-run params YAML in the ``node_name: ros__parameters:`` form.
+                 supervisor: dict[str, Any] | None = None, extra: dict[str, dict] | None = None,
+                 namespace: str = "") -> Path:
+    """Per-run params YAML in the ``/**/node_name: ros__parameters:`` form.
 
     ``supervisor``: the supervisor's parameters (:func:`supervisor_params`; None = no
     supervisor) -- it manages ``nodes`` in that order (and the recorder with ``bag_dir``).
     ``extra``: node -> parameters merged over the generated ones (fault drills).
+    ``namespace``: the suite's namespace (the recorder's topic list is resolved in it).
     """
     import yaml
 
@@ -248,18 +251,25 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
     if bag_dir:
         recorder = {"bag_dir": str(Path(bag_dir).resolve()), "ready_topic": READY_TOPIC,
                     "topics": [f"{name}:{msg_type}" for name, msg_type in
-                               suite_topics(params, nodes, lockstep=lockstep).values()]}
+                               suite_topics(params, nodes, lockstep=lockstep,
+                                            namespace=namespace).values()]}
         params[RECORDER] = {"ros__parameters": recorder | params.get(RECORDER, {}).get("ros__parameters", {})}
-    path.write_text(yaml.safe_dump(params, sort_keys=False))
+    # ``/**/node``: the parameters apply to the node in whatever namespace it runs (``__ns:=``)
+    path.write_text(yaml.safe_dump({f"{ANY_NAMESPACE}{node}": values for node, values in params.items()},
+                                   sort_keys=False))
     return path
 
 
-def _resolve(name: str) -> str:
-    """Topic name of a node in the root namespace (the suite's nodes run there)."""
-    return name if name.startswith("/") else "/" + name
+def resolve_in(namespace: str, name: str) -> str:
+    """Absolute name of topic ``name`` for a node in ``namespace`` ("" or "/" = the root)."""
+    if name.startswith("/"):
+        return name
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    return f"{ns}/{name}"
 
 
-def suite_topics(params: dict, nodes: list[str], *, lockstep: bool) -> dict[str, tuple[str, str]]:
+def suite_topics(params: dict, nodes: list[str], *, lockstep: bool,
+                 namespace: str = "") -> dict[str, tuple[str, str]]:
     """The suite's topics as ``key -> (resolved name, type)``, in subscription order.
 
     Order matters (see ``nodes.recorder``): the topics whose readers the publishers count
@@ -270,21 +280,21 @@ def suite_topics(params: dict, nodes: list[str], *, lockstep: bool) -> dict[str,
         return str(params.get(node, {}).get("ros__parameters", {}).get(key, default))
 
     out: dict[str, tuple[str, str]] = {
-        "diagnostics": ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
-        "plant_done": (_resolve(param("plant_sim", "done_topic", "plant_done")), "std_msgs/msg/Bool"),
+        "diagnostics": (resolve_in(namespace, "diagnostics"), "diagnostic_msgs/msg/DiagnosticArray"),
+        "plant_done": (resolve_in(namespace, param("plant_sim", "done_topic", "plant_done")), "std_msgs/msg/Bool"),
     }
     if lockstep:
         out["clock"] = ("/clock", "rosgraph_msgs/msg/Clock")
     if params.get("plant_sim", {}).get("ros__parameters", {}).get("publish_truth", True):
-        out["truth"] = (_resolve(param("plant_sim", "truth_topic", "truth")), JOINT_STATE)
+        out["truth"] = (resolve_in(namespace, param("plant_sim", "truth_topic", "truth")), JOINT_STATE)
     array_topic = param("controller", "command_array_topic", "")
     if array_topic:
-        out["command_array"] = (_resolve(array_topic), "std_msgs/msg/Float64MultiArray")
+        out["command_array"] = (resolve_in(namespace, array_topic), "std_msgs/msg/Float64MultiArray")
     if "estimator" in nodes:
-        out["estimate"] = (_resolve(param("estimator", "estimate_topic", "estimate")), JOINT_STATE)
-    out["command"] = (_resolve(param("controller", "command_topic", "command")), JOINT_STATE)
-    out["applied"] = (_resolve(param("plant_sim", "applied_topic", "applied")), JOINT_STATE)
-    out["sensors"] = (_resolve(param("plant_sim", "sensors_topic", "sensors")), JOINT_STATE)
+        out["estimate"] = (resolve_in(namespace, param("estimator", "estimate_topic", "estimate")), JOINT_STATE)
+    out["command"] = (resolve_in(namespace, param("controller", "command_topic", "command")), JOINT_STATE)
+    out["applied"] = (resolve_in(namespace, param("plant_sim", "applied_topic", "applied")), JOINT_STATE)
+    out["sensors"] = (resolve_in(namespace, param("plant_sim", "sensors_topic", "sensors")), JOINT_STATE)
     return out
 
 
@@ -293,7 +303,7 @@ def recorded_topics(params_file: Path) -> dict[str, str]:
     import yaml
 
     params = yaml.safe_load(Path(params_file).read_text())
-    entries = params[RECORDER]["ros__parameters"]["topics"]
+    entries = params[f"{ANY_NAMESPACE}{RECORDER}"]["ros__parameters"]["topics"]
     names = [e.partition(":")[0] for e in entries]
     return {name.rsplit("/", 1)[1]: name for name in names}
 

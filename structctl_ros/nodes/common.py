@@ -60,6 +60,8 @@ from structctl_ros.core.errors import ConfigError, StructCtlError
 
 from . import cdr
 
+#: relative: a suite under a namespace reports on ``<ns>/diagnostics`` (the root: ``/diagnostics``)
+DIAGNOSTICS_TOPIC = "diagnostics"
 DROP_REASONS = ("non_finite", "wrong_length", "unknown_name", "stale_stamp", "future_stamp", "malformed")
 NS_PER_S = 1_000_000_000
 GIL_SWITCH_INTERVAL_S = 2e-4  # HotLoop: longest wait of the hot thread for the GIL
@@ -105,6 +107,18 @@ def latched_qos(depth: int = 1):
 # --------------------------------------------------------------------------------------
 # stamps
 # --------------------------------------------------------------------------------------
+def steady_clock():
+    """The clock of every internal timer (readiness, start, watchdog, diagnostics period).
+
+    Steady wall time, not the node's ROS clock: with ``use_sim_time`` the ROS clock stands
+    still until ``/clock`` arrives, and ``/clock`` only exists once the plant runs, so timers
+    on it would never bring the suite up. Stamps of published messages follow the node clock.
+    """
+    from rclpy.clock import Clock, ClockType
+
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
 def stamp_to_ns(stamp) -> int:
     """builtin_interfaces/Time -> integer nanoseconds."""
     return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
@@ -446,7 +460,7 @@ COMMON_PARAMETERS = (
     ParamSpec("applied_topic", "applied", "JointState: force applied over the interval ending at stamp"),
     ParamSpec("command_topic", "command", "JointState: actuator command (effort)"),
     ParamSpec("estimate_topic", "estimate", "JointState: state estimate (position)"),
-    ParamSpec("ready_topic", "/structctl/ready", "latched std_msgs/String: name of a node ready to run"),
+    ParamSpec("ready_topic", "structctl/ready", "latched std_msgs/String: name of a node ready to run"),
     ParamSpec("done_topic", "plant_done", "latched std_msgs/Bool: the plant finished the run"),
     ParamSpec("realtime_priority", int(os.environ.get("STRUCTCTL_REALTIME_PRIORITY", "0") or 0),
               "opt-in SCHED_FIFO priority (1..99) of the hot loop thread and of the DDS threads; 0 = off "
@@ -578,13 +592,18 @@ def middleware_threads() -> list[int]:
     return [t for t in tids if t not in ours]
 
 
+def helper_node_name(node_name: str) -> str:
+    """Name of the hidden companion node that holds ``node_name``'s data subscriptions."""
+    return f"_{node_name}_rt"
+
+
 class HotLoop:
     """A dedicated thread serving a node's data subscriptions and an optional periodic tick.
 
     rclpy's executor rebuilds a wait set over *every* entity of the node (lifecycle and
     parameter services, timers, ...) and dispatches through coroutines for each message
     (several hundred microseconds per callback here). The hot loop waits on a wait set
-    holding only the data subscriptions (created on a companion node ``<name>_rt`` in the
+    holding only the data subscriptions (created on a hidden companion node ``_<name>_rt`` in the
     same namespace that no executor spins), takes each message and calls its callback
     directly; services, parameters and slow timers stay on the executor thread.
 
@@ -603,8 +622,11 @@ class HotLoop:
 
         self.node = node
         self.lock = threading.RLock()
-        self.helper = Node(f"{node.get_name()}_rt", namespace=node.get_namespace(), context=node.context,
-                           start_parameter_services=False, enable_rosout=False)
+        # hidden (leading '_') and deaf to the process's ROS arguments: launch's ``__node:=`` and a
+        # user's remaps are meant for the node, so topics are resolved through the node (subscribe)
+        self.helper = Node(helper_node_name(node.get_name()), namespace=node.get_namespace(),
+                           context=node.context, start_parameter_services=False, enable_rosout=False,
+                           use_global_arguments=False)
         self._guard = self.helper.create_guard_condition(lambda: None)
         self._subs: list[tuple[Any, Callable[[Any], None]]] = []
         self._thread: Any = None
@@ -621,7 +643,9 @@ class HotLoop:
 
     # ---- entities ------------------------------------------------------------------
     def subscribe(self, msg_type, topic: str, callback, qos, *, raw: bool = False):
-        sub = self.helper.create_subscription(msg_type, topic, callback, qos, raw=raw)
+        """Subscribe on the helper to ``topic`` as the node resolves it (namespace, remaps)."""
+        resolved = self.node.resolve_topic_name(topic)
+        sub = self.helper.create_subscription(msg_type, resolved, callback, qos, raw=raw)
         self._subs.append((sub, callback))
         return sub
 
@@ -762,6 +786,8 @@ class HotLoop:
         try:
             fn(*args)
         except Exception:  # noqa: BLE001 - one bad callback must not stop the loop
+            if not (self._running and self.node.context.ok()):
+                return  # a publish raced with the shutdown (Ctrl-C): a clean stop, not an error
             self.callback_errors += 1
             self.node.get_logger().error(traceback.format_exc())
 
@@ -796,9 +822,10 @@ class StructNode(LifecycleNode):
         self._entities: list[Any] = []
         self._ready_sent = False
         self._ready_check: Callable[[], bool] | None = None
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", diagnostics_qos())
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, diagnostics_qos())
         period = float(self.get_parameter("diagnostics_period_s").value)
-        self._diag_timer = self.create_timer(period if period > 0 else 1.0, self.publish_diagnostics)
+        self._diag_timer = self.create_timer(period if period > 0 else 1.0, self.publish_diagnostics,
+                                             clock=steady_clock())
         self._ready_pub = None
         self._ready_timer = None
         self.hot_loop = HotLoop(self)
@@ -829,7 +856,7 @@ class StructNode(LifecycleNode):
         return sub
 
     def make_timer(self, period_s: float, callback):
-        timer = self.create_timer(period_s, callback)
+        timer = self.create_timer(period_s, callback, clock=steady_clock())
         self._entities.append(timer)
         return timer
 

@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -70,6 +71,10 @@ class ControllerNode(StructNode):
         if name not in laws:
             raise ConfigError("law", f"unknown law {name!r}; the design offers {sorted(laws)}",
                               source="parameter")
+        if str(self.p("law")) != name:
+            # ``law`` always names the law that runs (``ros2 param get`` shows it, not '')
+            self.laws = {}   # the switch callback ignores this write
+            self.set_parameters([Parameter("law", Parameter.Type.STRING, name)])
         self.laws = laws
         self.law = laws[name]
         self.pending = None

@@ -5,7 +5,8 @@ Messages are published as the raw CDR bytes stored in the bag (rclpy's
 type), at wall time ``start + (log_time - first_log_time) / rate``. Options: topic
 filter, remaps ``FROM:=TO``, looping, and ``/clock`` (rosgraph_msgs/Clock)
 publication carrying the bag time (``clock_hz`` while waiting and once before
-every message).
+every message). A bag that recorded ``/clock`` (lockstep: the sample time) replays that
+stream as the clock instead: there is never more than one ``/clock`` stream.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from structctl_ros.bag.reader import BagReader
 from structctl_ros.core.errors import ConfigError, StructCtlError, describe
 
 NODE_NAME = "player"
+CLOCK_TOPIC = "/clock"
 
 
 @dataclass(frozen=True)
@@ -94,6 +96,11 @@ class Player:
         if unknown:
             raise ConfigError("topics", f"expected topics of the bag ({', '.join(sorted(topics))}), "
                               f"got {', '.join(sorted(unknown))}", source="play")
+        # one /clock stream only: a bag that recorded /clock (lockstep: the sample time) is its
+        # own clock; a synthesized one (the recording's log time) would jump back and forth
+        recorded_clock = options.clock and CLOCK_TOPIC in topics
+        if recorded_clock:
+            wanted.add(CLOCK_TOPIC)
         self.selected = tuple(sorted(wanted))
         self._pubs: dict[str, Any] = {}
         for name in self.selected:
@@ -103,7 +110,8 @@ class Player:
                 message_class(summary.msg_type), out_name,
                 qos_for_playback(summary.qos_profiles, depth=options.queue_depth),
             )
-        self._clock_pub = node.create_publisher(Clock, "/clock", 10) if options.clock else None
+        self._clock_pub = (node.create_publisher(Clock, CLOCK_TOPIC, 10)
+                           if options.clock and not recorded_clock else None)
 
     def _remapped(self, name: str) -> str:
         remaps = self.options.remaps

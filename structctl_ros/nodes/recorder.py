@@ -194,7 +194,7 @@ from rclpy.qos import (  # noqa: E402
 from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from structctl_ros.nodes.common import HotLoop, latched_qos, split_ros_args  # noqa: E402
+from structctl_ros.nodes.common import HotLoop, latched_qos, split_ros_args, steady_clock  # noqa: E402
 
 
 def _rmw_time(duration: Any) -> tuple[int, int]:
@@ -329,9 +329,10 @@ class RecorderNode(LifecycleNode):
         if self._ready_pub is not None:
             self._ready_pub.publish(String(data=self.get_name()))
         self.discover()
-        self._timers = [self.create_timer(self.config.stats_period_s, self.publish_stats)]
+        self._timers = [self.create_timer(self.config.stats_period_s, self.publish_stats, clock=steady_clock())]
         if self.config.topics or not self._typed:
-            self._timers.append(self.create_timer(self.config.discovery_period_s, self.discover))
+            self._timers.append(self.create_timer(self.config.discovery_period_s, self.discover,
+                                                  clock=steady_clock()))
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -64,7 +64,7 @@ from structctl_ros.core.errors import ConfigError
 from structctl_ros.core.supervision import (PLANT_DONE, Fault, LateCheckGuard, SignalCheck, SupervisorStateMachine,
                                             Watchdog, WatchdogConfig, next_step, recorder_target)
 
-from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, latched_qos,
+from .common import (DIAGNOSTICS_TOPIC, NS_PER_S, ChannelDecoder, JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, latched_qos,
                      load_design_param, load_scenario_param, main as node_main, sensor_qos, stamp_of,
                      _kv)
 
@@ -115,11 +115,15 @@ class SupervisorNode(StructNode):
                   "reported but never cause safe mode"),
         ParamSpec("recorder_drain_s", 3.0, "after a disarm, keep the recorder active this long once "
                   "the other nodes are inactive (messages still in flight)"),
+        ParamSpec("exit_when_done", False, "once the run has ended (disarmed and every node settled, "
+                  "or arm refused) shut this process down: exit code 0 for a healthy run (disarmed "
+                  "for 'plant done', no fault), 1 otherwise (what ros2 launch waits for)"),
     )
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         self.sm: SupervisorStateMachine | None = None
+        self.exit_code: int | None = None   # set when exit_when_done ends the process
         self._clients: list[Any] = []
         self._srv = [self.create_service(Trigger, f"~/{name}", self.locked(getattr(self, f"_srv_{name}")))
                      for name in ("arm", "disarm", "safe_mode")]
@@ -204,6 +208,10 @@ class SupervisorNode(StructNode):
         self.transitions: list[tuple[float, str, str, bool]] = []
         self.state_since = _now()
         self._pending_state: dict[str, tuple[Any, float]] = {}
+        # per node: change_state calls issued + answered; a get_state answer issued before the
+        # latest of them describes the state before that transition and is not observed
+        self._change_epoch: dict[str, int] = {n: 0 for n in self.all_nodes}
+        self._state_epoch: dict[str, int] = {}
         self._pending_change: tuple[str, str, Any, float] | None = None
         self._pending_param: tuple[str, Any, float] | None = None
         self._law_set: str | None = None
@@ -219,7 +227,7 @@ class SupervisorNode(StructNode):
         qos = sensor_qos(10, "best_effort")
         # executor-side callbacks take the hot loop's lock: the data callbacks (hot loop
         # thread) share the watchdog and the state machine with them
-        self.make_subscription(DiagnosticArray, "/diagnostics", self.locked(self._on_diagnostics),
+        self.make_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self.locked(self._on_diagnostics),
                                diagnostics_qos())
         self.recorder_stats: dict[str, Any] = {}
         if recorder:
@@ -267,6 +275,8 @@ class SupervisorNode(StructNode):
     def activate_node(self) -> None:
         self.watchdog.reset(_now())
         self.make_timer(self.poll_s, self.locked(self._tick))
+        if bool(self.p("exit_when_done")):
+            self.make_timer(self.poll_s, self.locked(self._exit_if_done))
         if bool(self.p("auto_arm")):
             ok, reason = self._arm("auto_arm")
             if not ok:
@@ -274,6 +284,32 @@ class SupervisorNode(StructNode):
 
     def deactivate_node(self) -> None:
         pass  # the poll timer checks self.active
+
+    def _exit_if_done(self) -> None:
+        """``exit_when_done``: shut the process down once the run has ended -- disarmed with
+        every node inactive (the recorder after its drain) or unable to move (absent, failed
+        configure), or the auto arm refused. Sets :attr:`exit_code`; ``main`` returns it."""
+        if not self.active or self.sm is None or self.exit_code is not None:
+            return
+        if self.sm.state == "idle" and self.arm_refusal:
+            problems = [self.arm_refusal]
+        elif self.sm.state == "disarmed":
+            # the end state of every node, the recorder last (after its drain)
+            settled = ("inactive", "unconfigured", "finalized", "absent", "unresponsive")
+            if not all(self.observed[n] in settled for n in self.all_nodes):
+                return
+            problems = [] if self.sm.reason == PLANT_DONE else [
+                f"disarmed ({self.sm.reason}), expected {PLANT_DONE!r}"]
+            if self.faults:
+                problems.append(f"{len(self.faults)} fault(s), last: {self.faults[-1]}")
+        else:
+            return
+        self.exit_code = 1 if problems else 0
+        self.get_logger().info("run ended: exiting with code 0 (healthy)" if not problems else
+                               f"run ended: exiting with code 1 (unhealthy: {'; '.join(problems)})")
+        executor = self.executor
+        if executor is not None:   # spin returns; main writes the final stats, then exits
+            executor.shutdown(timeout_sec=0)
 
     # ---- operator requests -----------------------------------------------------------
     def _arm(self, why: str) -> tuple[bool, str]:
@@ -471,6 +507,7 @@ class SupervisorNode(StructNode):
                 continue
             future = client.call_async(GetState.Request())
             self._pending_state[node] = (future, t)
+            self._state_epoch[node] = self._change_epoch[node]
             future.add_done_callback(self.locked(lambda fut, node=node: self._on_get_state(node, fut)))
 
     def _on_get_state(self, node: str, future) -> None:
@@ -478,6 +515,9 @@ class SupervisorNode(StructNode):
             return  # timed out meanwhile
         del self._pending_state[node]
         result = future.result()
+        changing = self._pending_change is not None and self._pending_change[0] == node
+        if changing or self._state_epoch.get(node) != self._change_epoch[node]:
+            return  # asked before a transition of this node: the transition's answer is newer
         if result is not None and self.sm is not None:
             self._observe(_now(), node, str(result.current_state.label))
             self._advance(_now())
@@ -508,6 +548,7 @@ class SupervisorNode(StructNode):
         request.transition.id = TRANSITION_IDS[transition]
         future = client.call_async(request)
         self._pending_change = (node, transition, future, _now())
+        self._change_epoch[node] += 1
         future.add_done_callback(self.locked(lambda fut: self._on_change_state(node, transition, fut)))
 
     def _targets(self) -> dict[str, str]:
@@ -538,6 +579,7 @@ class SupervisorNode(StructNode):
         if pending is None or pending[2] is not future:
             return  # answered after the timeout: logged; the get_state poll tells the truth
         self._pending_change = None
+        self._change_epoch[node] += 1
         if ok:
             self.get_logger().info(f"{node}: {transition} ok")
             self._observe(t, node, TRANSITION_RESULT[transition])
@@ -688,8 +730,11 @@ class SupervisorNode(StructNode):
 
 
 def main(argv=None) -> int:
-    """Entry point: ``python -m structctl_ros.nodes.supervisor``."""
-    return node_main(SupervisorNode, argv)
+    """Entry point: ``python -m structctl_ros.nodes.supervisor``; with ``exit_when_done`` the
+    exit code says whether the run was healthy."""
+    nodes: list[SupervisorNode] = []
+    code = node_main(SupervisorNode, argv, wire=nodes.extend)
+    return code or next((n.exit_code for n in nodes if n.exit_code), 0)
 
 
 if __name__ == "__main__":
