@@ -165,3 +165,23 @@ def test_play_loops_and_rate(ros, bag):
     first = [t for t, _ in got["/command_array"][:N]]
     ratio = (first[-1] - first[0]) / ((N - 1) * DT_NS * 1e-9 / 4)
     assert 0.5 < ratio < 3.0, ratio
+
+
+def test_play_clock_of_a_lockstep_bag_is_the_recorded_sample_time(ros, tmp_path):
+    """A lockstep bag records ``/clock`` (sample time from 0). ``--clock`` must not add a
+    second stream of its own (the recording's log time, ~1.75e9 s): a listener sees exactly
+    the recorded sample times, in order, never jumping back."""
+    path = tmp_path / "lockstep"
+    writer = BagWriter(path, compression="zstd", chunk_size_bytes=2048)
+    writer.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+    writer.add_topic("/sensors", "sensor_msgs/msg/JointState")
+    for i in range(N):
+        clock = Clock()
+        clock.clock.sec, clock.clock.nanosec = divmod(i * 1_000_000, 1_000_000_000)   # 1 kHz samples
+        writer.write("/clock", serialize_message(clock), log_time_ns=T0 + i * DT_NS)
+        writer.write("/sensors", serialize_message(joint_state(i)), log_time_ns=T0 + i * DT_NS + 1)
+    writer.close()
+    got, code, log = run_play(path, ["--clock"], lambda g: len(g["/replayed"]) >= N and len(g["/clock"]) >= N)
+    assert code == 0, log
+    clock_ns = [m.clock.sec * 1_000_000_000 + m.clock.nanosec for _, m in got["/clock"]]
+    assert clock_ns == [i * 1_000_000 for i in range(N)], clock_ns[:10]

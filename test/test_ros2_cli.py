@@ -164,3 +164,27 @@ def test_ctrl_c_stops_every_node_without_a_traceback(colcon_ws, tmp_path, design
         assert "Traceback" not in text and "RCLError" not in text, f"{node}:\n{text[-3000:]}"
     assert all(code is not None for code in codes.values()), codes
     assert json.loads((tmp_path / "run" / "plant_sim.json").read_text())["node"] == "plant_sim"
+
+
+def test_operator_safe_mode_and_rearm_with_ros2_service_and_lifecycle(colcon_ws, tmp_path, design_file,
+                                                                      ros_domain):
+    """``ros2 service call /supervisor/safe_mode`` deactivates the controller (``ros2 lifecycle
+    get`` says inactive) without any supervisor fault (a get_state answer in flight from
+    before the transition once raised "lifecycle state 'active', expected 'inactive'");
+    ``/supervisor/arm`` re-activates it."""
+    env = colcon_ws.environment(ROS_DOMAIN_ID=str(ros_domain))
+    params = _params(tmp_path, design_file, duration_s=5.0)
+    procs = _start_suite(env, tmp_path, params)
+    trigger = "std_srvs/srv/Trigger"
+    try:
+        poll_ros2(env, ["lifecycle", "get", "--no-daemon", "/controller"], lambda o: o.startswith("active"))
+        for service, want in (("safe_mode", "inactive"), ("arm", "active")):
+            call = run_ros2(env, "service", "call", f"/supervisor/{service}", trigger, timeout_s=WAIT_S)
+            assert "success=True" in call.stdout, call.stdout + call.stderr
+            state = poll_ros2(env, ["lifecycle", "get", "--no-daemon", "/controller"],
+                              lambda o, w=want: o.startswith(w))
+            assert state.startswith(want), state
+    finally:
+        _stop_all(procs)
+    faults = json.loads(read_json(tmp_path / "run" / "supervisor.json")["stats"]["faults"])
+    assert not [f for f in faults if f["kind"] == "node_state"], faults
