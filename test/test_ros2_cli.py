@@ -146,7 +146,8 @@ def test_remap_namespace_and_hidden_helpers(colcon_ws, tmp_path, design_file, ro
 
 def test_ctrl_c_stops_every_node_without_a_traceback(colcon_ws, tmp_path, design_file, ros_domain):
     """SIGINT to each ``ros2 run`` process mid-run: each exits, and no log holds a traceback
-    (a publish racing the shutdown is a clean stop, not an error)."""
+    (a publish racing the shutdown is a clean stop, not an error). Before that: with the
+    default clock, ``/diagnostics`` is stamped with the system time."""
     env = colcon_ws.environment(ROS_DOMAIN_ID=str(ros_domain))
     params = _params(tmp_path, design_file, duration_s=5.0)
     procs = _start_suite(env, tmp_path, params)
@@ -154,6 +155,10 @@ def test_ctrl_c_stops_every_node_without_a_traceback(colcon_ws, tmp_path, design
         deadline = time.monotonic() + WAIT_S
         while "state armed" not in (tmp_path / "supervisor.log").read_text() and time.monotonic() < deadline:
             time.sleep(0.05)
+        # without use_sim_time the node clock is the system clock: /diagnostics carries wall time
+        echo = run_ros2(env, "topic", "echo", "--no-daemon", "--once", "/diagnostics", timeout_s=WAIT_S)
+        stamp = yaml.safe_load(echo.stdout.split("---")[0])["header"]["stamp"]
+        assert abs(stamp["sec"] - time.time()) < 3600, stamp
         for proc in procs.values():
             os.killpg(proc.pid, signal.SIGINT)   # Ctrl-C in a terminal: SIGINT to its process group
         codes = {n: p.wait(timeout=WAIT_S) for n, p in procs.items()}
