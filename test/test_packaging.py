@@ -5,6 +5,7 @@ this test builds with colcon into a temporary workspace and runs each one with -
 """
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -74,3 +75,29 @@ def test_colcon_build_installs_every_node(tmp_path):
                                 capture_output=True, text=True, timeout=120)
         assert result.returncode == 0, f"{node} --help: {result.stderr[-2000:]}"
         assert "usage" in result.stdout.lower(), node
+
+
+def test_make_setup_puts_the_commands_on_the_venv_path():
+    """``make demo`` runs ``.venv/bin/structctl``: the editable install must put the console
+    scripts next to the interpreter (not into ``lib/structctl_ros``, where setup.cfg sends
+    colcon's)."""
+    if not (REPO / ".venv").exists() or Path(sys.prefix).resolve() != (REPO / ".venv").resolve():
+        pytest.skip("not running from the project's .venv (make setup)")
+    for name in _node_names() + ("structctl",):
+        assert (Path(sys.executable).parent / name).exists(), name
+
+
+@pytest.mark.slow
+def test_pip_install_gives_a_working_structctl(tmp_path):
+    """``pip install .`` (a wheel build, as into any venv) installs ``bin/structctl`` that runs."""
+    target = tmp_path / "site"
+    build = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                            "--target", str(target), str(REPO)], capture_output=True, text=True, timeout=600)
+    assert build.returncode == 0, build.stderr[-3000:]
+    exe = target / "bin" / "structctl"
+    assert exe.exists(), sorted(p.name for p in (target / "bin").iterdir()) if (target / "bin").exists() else target
+    env = dict(os.environ, PYTHONPATH=str(target))
+    result = subprocess.run([str(exe), "model", str(REPO / "config" / "two_mass.yaml"), "--json"], env=env,
+                            cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert json.loads(result.stdout), result.stdout[:500]
