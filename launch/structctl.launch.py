@@ -1,58 +1,187 @@
-"""Launch the structctl_ros node suite (for users who have ROS 2 ``launch``).
+"""Launch the structctl_ros node suite: the ROS-native twin of ``structctl run``.
 
-    ros2 launch structctl_ros structctl.launch.py config_file:=/abs/two_mass.yaml \
-        design_file:=/abs/design.json law:=lqr lockstep:=false run_dir:=/tmp/run
+    ros2 launch structctl_ros structctl.launch.py lockstep:=true duration:=2
+    ros2 launch structctl_ros structctl.launch.py config:=/abs/two_mass.yaml \\
+        design_file:=/abs/design.json law:=lqr run_dir:=/tmp/run bag:=/tmp/run/bag
 
-Equivalent to ``structctl run CONFIG --design DESIGN`` without the summary: the nodes
-start unconfigured and the ``supervisor`` (``--autostart``) configures and activates them
-in order, watches them and disarms at ``plant done``. ``use_supervisor:=false``: the nodes
-configure and activate themselves (``--autostart``) instead. The per-run
-params file that ``structctl run`` writes into its run dir works with ``ros2 run
-structctl_ros <node> --ros-args --params-file FILE`` as well.
+Composes the run exactly as ``structctl run`` does, from the same functions
+(``structctl_ros.commands.run``): the scenario (``config``, default the package's
+``config/ten_story_el_centro.yaml``; ``config_file`` is an alias), the design
+(``design_file``, else designed at launch from the scenario and saved as
+``<run_dir>/design.json``), one params file ``<run_dir>/params.yaml`` (``write_params``; also
+usable with ``ros2 run structctl_ros <node> --ros-args --params-file``), then the processes in
+``process_order``: (``recorder`` with ``bag``,) ``estimator``, ``controller``, ``plant_sim``,
+``supervisor``. The supervisor (``--autostart``, ``exit_when_done``) configures and activates
+the others in order, watches them, disarms at ``plant done``, and exits -- code 0 for a healthy
+run -- once every node is inactive; launch then shuts down. Launch also shuts down, with a
+non-zero exit code, when the supervisor exits unhealthy or dies. ``use_supervisor:=false``:
+the nodes configure and activate themselves and nobody watches or ends the run (Ctrl-C);
+launch stops when any of them exits.
+
+Bad arguments are rejected before anything starts, with one line naming the argument and a
+non-zero exit code (e.g. a state-feedback law with ``use_estimator:=false``, a missing
+``config``).
 """
-from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, PythonExpression
+from __future__ import annotations
+
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchContext, LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-ARGS = {
-    "config_file": ("", "scenario YAML"),
-    "design_file": ("", "design artifact JSON"),
-    "law": ("", "control law (empty = the design's default)"),
-    "lockstep": ("false", "deterministic lockstep"),
-    "run_dir": ("", "directory for final stats and the plant trace"),
-    "use_estimator": ("true", "start the estimator (false: direct output feedback only)"),
-    "use_supervisor": ("true", "supervisor manages the nodes (false: they --autostart)"),
-}
+from structctl_ros.commands.run import (NODES, RECORDER, SUPERVISOR, _n_steps, design_for_scenario,
+                                        process_order, supervisor_params, write_params)
+from structctl_ros.core.config import load_scenario
+from structctl_ros.core.control.design import save_design
+from structctl_ros.core.errors import ConfigError
+from structctl_ros.nodes.common import load_design_param
+
+PACKAGE = "structctl_ros"
+DEFAULT_SCENARIO = "ten_story_el_centro.yaml"
+SOURCE = "launch argument"
+TRUE, FALSE = ("true", "1"), ("false", "0")
+
+
+def _arguments() -> dict[str, tuple[str | LaunchConfiguration, str]]:
+    """Launch argument -> (default, description), in declaration order."""
+    share = Path(get_package_share_directory(PACKAGE))
+    return {
+        "config": (str(share / "config" / DEFAULT_SCENARIO), "scenario YAML"),
+        "config_file": (LaunchConfiguration("config"), "alias of config"),
+        "design_file": ("", "design artifact JSON (empty: designed at launch, saved as <run_dir>/design.json)"),
+        "law": ("", "control law of the design (empty: the design's default)"),
+        "duration": ("0", "run length in s (0: the config's)"),
+        "lockstep": ("false", "deterministic lockstep (the plant waits for each command)"),
+        "run_dir": ("", "directory for params, design, final stats and the plant trace (empty: temporary)"),
+        "bag": ("", "record the run with the recorder node into this directory (empty: no bag)"),
+        "namespace": ("", "namespace of every node of the suite"),
+        "use_sim_time": ("false", "the nodes use /clock (the plant publishes it in lockstep)"),
+        "use_estimator": ("true", "start the estimator (false: direct output feedback laws only)"),
+        "use_supervisor": ("true", "the supervisor brings the nodes up, watches them and ends the run "
+                                   "(false: they --autostart and run until Ctrl-C)"),
+    }
+
+
+@contextmanager
+def _as_argument(name: str):
+    """A ConfigError about a ``structctl run`` option or a node parameter, reported as the
+    launch argument ``name``."""
+    try:
+        yield
+    except ConfigError as exc:
+        if exc.source not in ("argument", "parameter"):
+            raise
+        raise ConfigError(name, exc.problem, source=SOURCE) from None
+
+
+def _flag(args: dict[str, str], name: str) -> bool:
+    value = args[name].strip().lower()
+    if value not in TRUE + FALSE:
+        raise ConfigError(name, f"expected true or false, got {args[name]!r}", source=SOURCE)
+    return value in TRUE
+
+
+def _existing_file(args: dict[str, str], name: str, what: str) -> Path:
+    path = Path(args[name]).expanduser()
+    if not path.is_file():
+        raise ConfigError(name, f"expected an existing {what} file, got {args[name]!r}", source=SOURCE)
+    return path.resolve()
+
+
+def _design(args: dict[str, str], scenario):
+    """(design, its file or None): ``design_file`` (checked against the scenario as the nodes
+    check it), else designed from the scenario as ``structctl run`` does (saved into the run
+    dir once the arguments are valid)."""
+    if args["design_file"]:
+        path = _existing_file(args, "design_file", "design artifact JSON")
+        with _as_argument("design_file"):
+            return load_design_param(str(path), scenario), path
+    return design_for_scenario(scenario), None
+
+
+def _suite(context: LaunchContext) -> list:
+    """Validate the arguments, write design and params, and return the processes and handlers."""
+    args = {name: LaunchConfiguration(name).perform(context) for name in _arguments()}
+    config = _existing_file(args, "config_file" if args["config_file"] != args["config"] else "config",
+                            "scenario YAML")
+    flags = {name: _flag(args, name) for name in ("lockstep", "use_sim_time", "use_estimator", "use_supervisor")}
+    try:
+        duration_s = float(args["duration"])
+    except ValueError:
+        raise ConfigError("duration", f"expected a number of seconds, got {args['duration']!r}",
+                          source=SOURCE) from None
+    scenario = load_scenario(config)
+    with _as_argument("duration"):
+        n_steps = _n_steps(scenario, duration_s)
+    design, design_path = _design(args, scenario)
+    law = args["law"] or design.default_law
+    if law not in design.gains:
+        raise ConfigError("law", f"expected one of the design's laws {sorted(design.gains)}, got {law!r}",
+                          source=SOURCE)
+    use_estimator = design.estimator_kind != "none" and flags["use_estimator"]
+    if design.law_signals[law] == "state" and not use_estimator:
+        direct = sorted(name for name, signal in design.law_signals.items() if signal != "state")
+        raise ConfigError("use_estimator", f"law {law!r} feeds back the state estimate and needs the "
+                          f"estimator; expected use_estimator:=true or a direct output feedback law "
+                          f"(the design offers {direct or 'none'}), got {args['use_estimator']!r}"
+                          + ("" if design.estimator_kind != "none" else " (the design has no estimator)"),
+                          source=SOURCE)
+    nodes = [n for n in NODES if use_estimator or n != "estimator"]
+    supervised, bag = flags["use_supervisor"], args["bag"] or None
+    procs = process_order(nodes, bag=bool(bag), supervised=supervised, composed=False)
+    run_dir = Path(args["run_dir"] or tempfile.mkdtemp(prefix="structctl_launch_")).expanduser().resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if design_path is None:
+        design_path = run_dir / "design.json"
+        save_design(design, design_path)
+    params_file = write_params(
+        run_dir / "params.yaml", config=config, design=design_path, run_dir=run_dir, law=law,
+        lockstep=flags["lockstep"], duration_s=n_steps * scenario.dt_s, nodes=nodes, bag_dir=bag,
+        supervisor=supervisor_params(scenario.dt_s) | {"exit_when_done": True} if supervised else None,
+        extra={p: {"use_sim_time": True} for p in procs} if flags["use_sim_time"] else None,
+        namespace=args["namespace"])
+
+    actions: list = [LogInfo(msg=(
+        f"structctl: {scenario.name}, law {law}, {n_steps} samples at {1 / scenario.dt_s:g} Hz "
+        f"({'lockstep' if flags['lockstep'] else 'real time'}), design {design_path}, run dir {run_dir}"))]
+    for proc in procs:
+        autostart = proc == SUPERVISOR or (not supervised and proc != RECORDER)
+        node = Node(package=PACKAGE, executable=proc, name=proc, namespace=args["namespace"], output="screen",
+                    arguments=["--autostart"] if autostart else [], parameters=[str(params_file)],
+                    sigterm_timeout="10")
+        actions.append(node)
+        if proc == SUPERVISOR or not supervised:
+            actions.append(RegisterEventHandler(OnProcessExit(target_action=node,
+                                                              on_exit=_end_run(proc, run_dir))))
+    return actions
+
+
+def _end_run(proc: str, run_dir: Path):
+    """On-exit handler of ``proc``: the run is over -- shut launch down; an exit code other than 0
+    (unhealthy run, crash, kill) makes ``ros2 launch`` exit non-zero."""
+    def handler(event, context: LaunchContext):
+        if context.is_shutdown:
+            return None   # launch is stopping the processes itself
+        code = event.returncode
+        if code == 0:
+            what = "the run ended healthy" if proc == SUPERVISOR else "stopping the suite"
+            return [LogInfo(msg=f"structctl: {proc} exited with code 0, {what}; results in {run_dir}"),
+                    EmitEvent(event=Shutdown(reason=f"{proc} exited: run ended"))]
+        how = f"was killed by signal {-code}" if code < 0 else f"exited with code {code}"
+        raise RuntimeError(f"{proc} {how} (unhealthy or interrupted run; see the log above and "
+                           f"{run_dir / (proc + '.json')})")
+    return handler
 
 
 def generate_launch_description() -> LaunchDescription:
-    actions = [DeclareLaunchArgument(name, default_value=default, description=desc)
-               for name, (default, desc) in ARGS.items()]
-    cfg = {name: LaunchConfiguration(name) for name in ARGS}
-    common = {"config_file": cfg["config_file"], "design_file": cfg["design_file"],
-              "run_dir": cfg["run_dir"], "lockstep": PythonExpression(["'", cfg["lockstep"], "' == 'true'"])}
-    autostart = PythonExpression(["'' if '", cfg["use_supervisor"], "' == 'true' else '--autostart'"])
-    waiting = PythonExpression(["'estimator,controller' if '", cfg["use_estimator"],
-                                "' == 'true' else 'controller'"])
-    specs = [
-        ("estimator", dict(common), IfCondition(cfg["use_estimator"])),
-        ("controller", dict(common, law=cfg["law"]), None),
-        ("plant_sim", dict(common, wait_for=waiting), None),
-    ]
-    for name, params, condition in specs:
-        actions.append(Node(
-            package="structctl_ros", executable=name, name=name, output="screen",
-            arguments=[autostart], parameters=[params], condition=condition, sigterm_timeout="10"))
-    # last: it finds the others unconfigured and brings them up in order
-    for with_estimator, managed in (("true", ["estimator", "controller", "plant_sim"]),
-                                    ("false", ["controller", "plant_sim"])):
-        when = PythonExpression(["'", cfg["use_supervisor"], "' == 'true' and '", cfg["use_estimator"],
-                                 f"' == '{with_estimator}'"])
-        actions.append(Node(
-            package="structctl_ros", executable="supervisor", name="supervisor", output="screen",
-            arguments=["--autostart"], parameters=[dict(common, managed_nodes=managed, auto_arm=True,
-                                                        safe_mode_action="zero", stale_after_periods=1000.0)],
-            condition=IfCondition(when), sigterm_timeout="10"))
+    actions: list = [DeclareLaunchArgument(name, default_value=default, description=desc)
+                     for name, (default, desc) in _arguments().items()]
+    actions.append(OpaqueFunction(function=_suite))
     return LaunchDescription(actions)

@@ -41,6 +41,7 @@ import gc
 import json
 import math
 import os
+import signal
 import sys
 import time
 import traceback
@@ -1175,6 +1176,10 @@ def main(node_cls: type | Sequence[type], argv: Sequence[str] | None = None, *,
             code = 1
         # else: an rclpy call raced with the signal-triggered shutdown; that is a clean stop
     finally:
+        # a second Ctrl-C (a terminal signals the process group, and ros2 launch forwards one
+        # more) must not interrupt the orderly stop: the final statistics are written once
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
         for node in nodes:
             node.active = False
             node.hot_loop.stop()
