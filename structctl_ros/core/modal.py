@@ -17,12 +17,20 @@ import scipy.sparse.linalg
 from .errors import ConfigError, ModelError
 from .structure import StructuralModel
 
-__all__ = ["ModalBasis", "modal_analysis", "participation_factors", "truncate", "normalize_shapes"]
+__all__ = ["ModalBasis", "modal_analysis", "participation_factors", "truncate", "normalize_shapes",
+           "m_orthonormalize"]
 
 #: "auto" uses the sparse solver when n > _AUTO_SPARSE_N and n_modes < n / 4
 _AUTO_SPARSE_N = 400
 #: frequencies below this fraction of the largest computed one count as rigid-body (w = 0)
 _RIGID_RTOL = 1e-6
+#: eigenvalues with |lambda| below this fraction of max(diag K / diag M) (a lower bound on the
+#: largest eigenvalue) are rigid-body candidates: round-off leaves the rigid-body eigenvalues
+#: of free-free beams, trusses and frames at <= ~1e-16 of it
+_RIGID_EIG_RTOL = 1e-15
+#: ... and are snapped to 0 only if they also lie below this fraction of the lowest computed
+#: eigenvalue above the threshold (protects the first mode of a very fine constrained mesh)
+_RIGID_GAP = 1e-2
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,13 +146,47 @@ def _far_modes_rayleigh_ritz(m: np.ndarray, k: np.ndarray, near: np.ndarray,
     return lam, far @ z
 
 
+def _lambda_scale(model: StructuralModel) -> float:
+    """``max(diag K / diag M)``: Rayleigh quotients of unit vectors, a crude lambda_max (lower bound)."""
+    kd = np.asarray(model.stiffness.diagonal(), dtype=np.float64)
+    md = np.asarray(model.mass.diagonal(), dtype=np.float64)
+    return float(np.max(np.abs(kd) / md))
+
+
 def _sparse_shift(model: StructuralModel) -> float:
     """Small negative shift ``-1e-12 * max(diag K / diag M)`` (the ratio is a crude lambda_max),
     so that ``K - sigma M`` is positive definite even with rigid-body modes."""
-    kd = np.asarray(model.stiffness.diagonal(), dtype=np.float64)
-    md = np.asarray(model.mass.diagonal(), dtype=np.float64)
-    lam_scale = float(np.max(np.abs(kd) / md))
+    lam_scale = _lambda_scale(model)
     return -1e-12 * lam_scale if lam_scale > 0.0 else -1.0
+
+
+def m_orthonormalize(block: np.ndarray, mass) -> np.ndarray:
+    """(n, k) columns spanning the same space with ``B^T M B = I`` (Cholesky of the Gram matrix).
+
+    Raises :class:`ModelError` if the columns are linearly dependent.
+    """
+    gram = block.T @ np.asarray(mass @ block)
+    try:
+        chol = scipy.linalg.cholesky(0.5 * (gram + gram.T), lower=False)
+    except np.linalg.LinAlgError:
+        raise ModelError(f"shapes: expected {block.shape[1]} linearly independent columns, "
+                         "got a rank-deficient set") from None
+    return scipy.linalg.solve_triangular(chol, block.T, trans="T").T
+
+
+def _snap_rigid(model: StructuralModel, lam: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid-body eigenvalues (ascending ``lam``) set to exactly 0 and their shapes, a basis of
+    the now degenerate eigenspace, M-orthonormalized; other modes unchanged."""
+    rigid = np.abs(lam) <= _RIGID_EIG_RTOL * _lambda_scale(model)
+    if not np.any(rigid):
+        return lam, phi
+    above = lam[~rigid]
+    if above.size and np.max(np.abs(lam[rigid])) > _RIGID_GAP * above.min():
+        return lam, phi
+    lam, phi = lam.copy(), phi.copy()
+    lam[rigid] = 0.0
+    phi[:, rigid] = m_orthonormalize(phi[:, rigid], model.mass)
+    return lam, phi
 
 
 def _sparse_eig(model: StructuralModel, r: int) -> tuple[np.ndarray, np.ndarray]:
@@ -178,7 +220,9 @@ def modal_analysis(model: StructuralModel, *, n_modes: int | None = None, method
     Returns
     -------
     ModalBasis
-        ``frequencies_rad_s`` (r,), ``shapes`` (n, r) with ``Phi^T M Phi = I``.
+        ``frequencies_rad_s`` (r,), ``shapes`` (n, r) with ``Phi^T M Phi = I``. Rigid-body
+        modes (``|lambda| <= 1e-15 max(diag K / diag M)`` and below 1e-2 of the next computed
+        eigenvalue) are reported with frequency exactly 0.0.
 
     Raises
     ------
@@ -198,6 +242,7 @@ def modal_analysis(model: StructuralModel, *, n_modes: int | None = None, method
     if method == "sparse" and r >= n:
         raise ConfigError("n_modes", f"sparse method needs n_modes < n = {n}, got {r}", source="argument")
     lam, phi = _sparse_eig(model, r) if method == "sparse" else _dense_eig(model, r)
+    lam, phi = _snap_rigid(model, lam, phi)
     omega = _frequencies(lam)
     phi = normalize_shapes(phi, model.mass)
     return _basis(model, omega, phi)
