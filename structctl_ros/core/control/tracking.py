@@ -1,0 +1,390 @@
+"""Tracking and integral action (Meirovitch 1990, sec. 6.6).
+
+Finite horizon (discrete time on ``dt_s``, exact ZOH model ``Ad, Bd``): minimize
+``(y_N - r_N)^T F (y_N - r_N) + sum_{k<N} (y_k - r_k)^T Q (y_k - r_k) + u_k^T R u_k`` with
+``y = C x``. The cost-to-go is ``x^T S_k x - 2 v_k^T x + const``, which gives the backward
+Riccati equation and the feed-forward vector equation
+
+    S_N = C^T F C,                     v_N = C^T F r_N
+    K_k = (R + Bd^T S_k+1 Bd)^-1 Bd^T S_k+1 Ad
+    S_k = Ad^T S_k+1 (Ad - Bd K_k) + C^T Q C
+    v_k = (Ad - Bd K_k)^T v_k+1 + C^T Q r_k
+    u_k = -K_k x_k + (R + Bd^T S_k+1 Bd)^-1 Bd^T v_k+1.
+
+Set-point (steady state): ``u = -K x + N_bar r`` with ``N_bar = N_u + K N_x`` and
+``[[A, B], [C, 0]] [N_x; N_u] = [0; I]`` (``A - I`` for a discrete design); the LQR gain
+``K`` comes from :func:`.lqr.lqr` / :func:`.lqr.dlqr`. A constant load ``w`` entering as
+``E w`` leaves the offset ``e = r - y = C (A - B K)^-1 E w`` (continuous) or
+``-C (I - Ad + Bd K)^-1 Ed w`` (discrete); a continuous design applied through a ZOH has
+the same steady state as the continuous loop.
+
+Integral action (MATLAB ``lqi``, python-control ``integral_action``): augment with
+``x_i = int (r - y) dt`` (``x_i,k+1 = x_i,k + dt (r_k - y_k)`` in discrete time),
+``A_a = [[A, 0], [-C, 0]]``, ``B_a = [B; 0]``, and ``u = -K_x x - K_i x_i``; any stabilizing
+gain then gives zero steady-state error under constant loads.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..discretize import zoh_matrices
+from ..errors import DesignError
+from . import _checks as chk
+from .lqr import dlqr, lqr
+from .results import LqrResult
+from .runtime import Saturation
+
+__all__ = ["FiniteHorizonTracking", "SetpointTracking", "IntegralAction", "lq_tracking",
+           "setpoint_tracking", "integral_action", "FiniteHorizonTrackingLaw", "SetpointLaw",
+           "IntegralLaw"]
+
+
+@dataclass(frozen=True, eq=False)
+class FiniteHorizonTracking:
+    """Finite-horizon LQ tracker on ``N`` samples.
+
+    Attributes
+    ----------
+    K : (N, m, n) feedback gains ``K_k``
+    S : (N + 1, n, n) Riccati solution ``S_k``
+    v : (N + 1, n) feed-forward vectors ``v_k``
+    u_ff : (N, m) feed-forward forces ``(R + Bd^T S_k+1 Bd)^-1 Bd^T v_k+1``
+    Ad : (n, n); Bd : (n, m); C : (p, n); reference : (N + 1, p)
+    closed_loop_poles : (n,) complex, ``eig(Ad - Bd K_0)`` (first stage)
+    dt_s : float
+    """
+    K: np.ndarray
+    S: np.ndarray
+    v: np.ndarray
+    u_ff: np.ndarray
+    Ad: np.ndarray
+    Bd: np.ndarray
+    C: np.ndarray
+    reference: np.ndarray
+    closed_loop_poles: np.ndarray
+    dt_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class SetpointTracking:
+    """Steady-state tracker ``u = -K x + N_bar r``.
+
+    Attributes
+    ----------
+    lqr : LqrResult (gain, Riccati solution, closed-loop poles)
+    K : (m, n); N_x : (n, p); N_u : (m, p); N_bar : (m, p)
+    closed_loop_poles : (n,) complex (z-plane when ``dt_s`` is set)
+    offset_gain : (p, nw) or None, steady-state error ``r - y = offset_gain @ w`` under a
+        constant load ``w`` (None without a load matrix)
+    dt_s : float or None (continuous design)
+    """
+    lqr: LqrResult
+    K: np.ndarray
+    N_x: np.ndarray
+    N_u: np.ndarray
+    N_bar: np.ndarray
+    closed_loop_poles: np.ndarray
+    offset_gain: np.ndarray | None
+    dt_s: float | None
+
+    def predicted_offset(self, w) -> np.ndarray:
+        """(p,) steady-state ``r - y`` under the constant load ``w`` (nw,)."""
+        if self.offset_gain is None:
+            raise DesignError("load: expected the design to have a load matrix, got none")
+        return self.offset_gain @ np.asarray(w, dtype=float).reshape(-1)
+
+
+@dataclass(frozen=True, eq=False)
+class IntegralAction:
+    """LQR with integral action ``u = -K_x x - K_i x_i``, ``x_i = int (r - y)``.
+
+    Attributes
+    ----------
+    lqr : LqrResult of the augmented design (``S`` is (n + p, n + p))
+    K_x : (m, n); K_i : (m, p); C : (p, n)
+    A_aug : (n + p, n + p); B_aug : (n + p, m)
+    closed_loop_poles : (n + p,) complex
+    offset_gain : (p, nw) or None, computed steady-state ``r - y`` per unit load (zero up
+        to round-off for a stable loop)
+    dt_s : float or None
+    """
+    lqr: LqrResult
+    K_x: np.ndarray
+    K_i: np.ndarray
+    C: np.ndarray
+    A_aug: np.ndarray
+    B_aug: np.ndarray
+    closed_loop_poles: np.ndarray
+    offset_gain: np.ndarray | None
+    dt_s: float | None
+
+
+def _dt(dt_s) -> float | None:
+    if dt_s is None:
+        return None
+    if not (math.isfinite(dt_s) and dt_s > 0):
+        raise DesignError(f"dt_s: expected a positive sample interval, got {dt_s!r}")
+    return float(dt_s)
+
+
+def _plant(A, B, C, load):
+    A, B = chk.system(A, B)
+    C = chk.as_matrix("C", C, cols=A.shape[0])
+    E = None if load is None else chk.as_matrix("load", load, rows=A.shape[0],
+                                                 cols=1 if np.ndim(load) == 1 else None)
+    return A, B, C, E
+
+
+def lq_tracking(A, B, C, Q, R, reference, *, dt_s: float, F=None) -> FiniteHorizonTracking:
+    """Finite-horizon LQ tracking of ``reference`` (sampled at ``k dt_s``) by ``y = C x``.
+
+    Parameters
+    ----------
+    A : (n, n); B : (n, m) continuous plant, sampled with an exact ZOH
+    C : (p, n); Q : (p, p) PSD output-error weight; R : (m, m) PD
+    reference : (N + 1, p) ``r_0 .. r_N``
+    dt_s : float > 0
+    F : (p, p) PSD final weight (default ``Q``)
+
+    Returns
+    -------
+    FiniteHorizonTracking
+    """
+    A, B, C, _ = _plant(A, B, C, None)
+    n, m = B.shape
+    p = C.shape[0]
+    Qy = chk.psd("Q", chk.weight("Q", Q, p))
+    Rm = chk.pd("R", chk.weight("R", R, m))
+    Fy = Qy if F is None else chk.psd("F", chk.weight("F", F, p))
+    ref = chk.as_matrix("reference", reference, cols=p if p > 1 else 1)
+    N = ref.shape[0] - 1
+    if N < 1:
+        raise DesignError(f"reference: expected at least 2 samples (N + 1, {p}), got {ref.shape}")
+    Ad, Bd = zoh_matrices(A, B, _dt(dt_s))
+    S = np.empty((N + 1, n, n))
+    v = np.empty((N + 1, n))
+    K = np.empty((N, m, n))
+    u_ff = np.empty((N, m))
+    S[N], v[N] = C.T @ Fy @ C, C.T @ Fy @ ref[N]
+    CQC, CQ = C.T @ Qy @ C, C.T @ Qy
+    for k in range(N - 1, -1, -1):
+        G = Rm + Bd.T @ S[k + 1] @ Bd
+        K[k] = np.linalg.solve(G, Bd.T @ S[k + 1] @ Ad)
+        u_ff[k] = np.linalg.solve(G, Bd.T @ v[k + 1])
+        Acl = Ad - Bd @ K[k]
+        Sk = Ad.T @ S[k + 1] @ Acl + CQC
+        S[k] = 0.5 * (Sk + Sk.T)
+        v[k] = Acl.T @ v[k + 1] + CQ @ ref[k]
+    return FiniteHorizonTracking(K=K, S=S, v=v, u_ff=u_ff, Ad=Ad, Bd=Bd, C=C, reference=ref,
+                                 closed_loop_poles=np.linalg.eigvals(Ad - Bd @ K[0]),
+                                 dt_s=float(dt_s))
+
+
+def _feedforward(A, B, C, discrete: bool) -> tuple[np.ndarray, np.ndarray]:
+    n, m = B.shape
+    p = C.shape[0]
+    if p > m:
+        raise DesignError(f"C: expected at most {m} tracked outputs (one per input), got {p}")
+    M = np.block([[A - np.eye(n) if discrete else A, B], [C, np.zeros((p, m))]])
+    rhs = np.vstack([np.zeros((n, p)), np.eye(p)])
+    sol = np.linalg.lstsq(M, rhs, rcond=None)[0]
+    if np.linalg.norm(M @ sol - rhs) > 1e-9 * max(1.0, np.linalg.norm(M)):
+        raise DesignError("(A, B, C): expected no transmission zero at "
+                          f"{'z = 1' if discrete else 's = 0'} (the set-point equations are "
+                          "singular), got a singular [[A, B], [C, 0]]")
+    return sol[:n], sol[n:]
+
+
+def _offset(Acl, C, E, discrete: bool) -> np.ndarray:
+    """``r - y`` per unit load at the steady state of ``x' = Acl x + E w`` (no reference part)."""
+    n = Acl.shape[0]
+    x = np.linalg.solve(np.eye(n) - Acl, E) if discrete else -np.linalg.solve(Acl, E)
+    return -C @ x
+
+
+def setpoint_tracking(A, B, C, Q, R, *, dt_s: float | None = None, load=None) -> SetpointTracking:
+    """Steady-state LQ set-point tracker ``u = -K x + N_bar r``.
+
+    Parameters
+    ----------
+    A : (n, n); B : (n, m); C : (p, n), p <= m
+    Q : (n, n) PSD state weight; R : (m, m) PD
+    dt_s : float, optional; sampled (ZOH) design with :func:`.lqr.dlqr` when given
+    load : (n, nw), optional constant-load input ``E`` for the predicted offset
+
+    Returns
+    -------
+    SetpointTracking
+    """
+    A, B, C, E = _plant(A, B, C, load)
+    dt = _dt(dt_s)
+    if dt is None:
+        res, Ap, Bp = lqr(A, B, Q, R), A, B
+        Ep = E
+    else:
+        Ap, G = zoh_matrices(A, B if E is None else np.hstack([B, E]), dt)
+        Bp, Ep = G[:, :B.shape[1]], None if E is None else G[:, B.shape[1]:]
+        res = dlqr(Ap, Bp, Q, R)
+    N_x, N_u = _feedforward(Ap, Bp, C, dt is not None)
+    K = res.K
+    offset = None if Ep is None else _offset(Ap - Bp @ K, C, Ep, dt is not None)
+    return SetpointTracking(lqr=res, K=K, N_x=N_x, N_u=N_u, N_bar=N_u + K @ N_x,
+                            closed_loop_poles=res.closed_loop_poles, offset_gain=offset, dt_s=dt)
+
+
+def integral_action(A, B, C, Q, R, *, dt_s: float | None = None, load=None) -> IntegralAction:
+    """LQR on the plant augmented with the integral of the tracking error.
+
+    Parameters
+    ----------
+    A : (n, n); B : (n, m); C : (p, n) tracked outputs
+    Q : (n + p, n + p) PSD weight on ``[x; x_i]`` (scalar or diagonal accepted)
+    R : (m, m) PD
+    dt_s : float, optional; discrete design on the ZOH model with the forward-Euler
+        integrator ``x_i,k+1 = x_i,k + dt (r_k - C x_k)`` (as ``lqi`` for sampled systems)
+    load : (n, nw), optional; the steady-state error per unit load is computed from the
+        augmented closed loop
+
+    Returns
+    -------
+    IntegralAction
+    """
+    A, B, C, E = _plant(A, B, C, load)
+    n, m = B.shape
+    p = C.shape[0]
+    dt = _dt(dt_s)
+    if dt is None:
+        Ap, Bp, Ep = A, B, E
+        Aa = np.block([[A, np.zeros((n, p))], [-C, np.zeros((p, p))]])
+    else:
+        Ap, G = zoh_matrices(A, B if E is None else np.hstack([B, E]), dt)
+        Bp, Ep = G[:, :m], None if E is None else G[:, m:]
+        Aa = np.block([[Ap, np.zeros((n, p))], [-dt * C, np.eye(p)]])
+    Ba = np.vstack([Bp, np.zeros((p, m))])
+    res = (lqr if dt is None else dlqr)(Aa, Ba, Q, R)       # refuses an unstable closed loop
+    Acl = Aa - Ba @ res.K
+    offset = None
+    if Ep is not None:
+        offset = _offset(Acl, np.hstack([C, np.zeros((p, p))]), np.vstack([Ep, np.zeros((p, Ep.shape[1]))]),
+                         dt is not None)
+    return IntegralAction(lqr=res, K_x=res.K[:, :n], K_i=res.K[:, n:], C=C, A_aug=Aa, B_aug=Ba,
+                          closed_loop_poles=res.closed_loop_poles, offset_gain=offset, dt_s=dt)
+
+
+def _reference(value, p: int) -> np.ndarray:
+    return chk.as_matrix("reference", value, rows=p, cols=1)[:, 0].copy()
+
+
+class FiniteHorizonTrackingLaw:
+    """``u_k = -K_k xhat_k + u_ff_k`` with ``k = round((t_s - t0_s) / dt_s)``.
+
+    Samples before the horizon use stage 0 and after it stage ``N - 1`` (design the
+    horizon to cover the run).
+    """
+
+    signal = "state"
+
+    def __init__(self, design: FiniteHorizonTracking, *, t0_s: float = 0.0,
+                 name: str = "lq_tracking", saturation: Saturation | None = None) -> None:
+        self._K = np.ascontiguousarray(design.K)
+        self._ff = np.ascontiguousarray(design.u_ff)
+        self.dt_s, self.t0_s, self.name, self.saturation = design.dt_s, float(t0_s), str(name), saturation
+        _, self.n_inputs, self.n_signal = self._K.shape
+        self._u = np.zeros(self.n_inputs)
+
+    def reset(self) -> None:
+        """Stateless (the stage follows the time stamp)."""
+
+    def update(self, t_s: float, signal) -> np.ndarray:
+        k = min(max(int(round((t_s - self.t0_s) / self.dt_s)), 0), self._K.shape[0] - 1)
+        np.matmul(self._K[k], signal, out=self._u)
+        np.subtract(self._ff[k], self._u, out=self._u)
+        return self._u if self.saturation is None else self.saturation.apply(self._u)
+
+
+class SetpointLaw:
+    """``u = -K xhat + N_bar r``; ``set_reference`` changes ``r`` (p,)."""
+
+    signal = "state"
+
+    def __init__(self, design: SetpointTracking, reference, *, name: str = "setpoint",
+                 saturation: Saturation | None = None) -> None:
+        self._K = np.ascontiguousarray(design.K)
+        self._Nbar = np.ascontiguousarray(design.N_bar)
+        self.n_inputs, self.n_signal = self._K.shape
+        self.name, self.saturation = str(name), saturation
+        self._r = _reference(reference, self._Nbar.shape[1])
+        self._ff = self._Nbar @ self._r
+        self._u = np.zeros(self.n_inputs)
+
+    def set_reference(self, reference) -> None:
+        self._r[:] = _reference(reference, self._r.size)
+        np.matmul(self._Nbar, self._r, out=self._ff)
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def update(self, t_s: float, signal) -> np.ndarray:
+        np.matmul(self._K, signal, out=self._u)
+        np.subtract(self._ff, self._u, out=self._u)
+        return self._u if self.saturation is None else self.saturation.apply(self._u)
+
+
+class IntegralLaw:
+    """``u_k = -K_x xhat_k - K_i x_i,k``, then ``x_i,k+1 = x_i,k + dt (r - C xhat_k)``.
+
+    With a saturation the integrator is frozen on samples where a limit is active
+    (conditional integration, against wind-up). ``reset`` zeroes ``x_i``. For a continuous
+    design (``design.dt_s is None``) pass ``dt_s``; the loop then only approximates the
+    design's poles (forward-Euler integrator, ZOH plant), the zero offset is exact.
+    """
+
+    signal = "state"
+
+    def __init__(self, design: IntegralAction, reference, *, dt_s: float | None = None,
+                 name: str = "integral", saturation: Saturation | None = None) -> None:
+        dt = design.dt_s if dt_s is None else _dt(dt_s)
+        if dt is None:
+            raise DesignError("dt_s: expected the sample interval of a continuous design, got None")
+        self.dt_s = dt
+        self._Kx = np.ascontiguousarray(design.K_x)
+        self._Ki = np.ascontiguousarray(design.K_i)
+        self._C = np.ascontiguousarray(design.C)
+        self.n_inputs, self.n_signal = self._Kx.shape
+        p = self._C.shape[0]
+        self.name, self.saturation = str(name), saturation
+        self._r = _reference(reference, p)
+        self._xi = np.zeros(p)
+        self._e = np.zeros(p)
+        self._u = np.zeros(self.n_inputs)
+        self._ui = np.zeros(self.n_inputs)
+
+    @property
+    def integrator(self) -> np.ndarray:
+        """(p,) ``x_i`` (a view; do not modify)."""
+        return self._xi
+
+    def set_reference(self, reference) -> None:
+        self._r[:] = _reference(reference, self._r.size)
+
+    def reset(self) -> None:
+        self._xi[:] = 0.0
+
+    def update(self, t_s: float, signal) -> np.ndarray:
+        np.matmul(self._Kx, signal, out=self._u)
+        np.matmul(self._Ki, self._xi, out=self._ui)
+        self._u += self._ui
+        np.negative(self._u, out=self._u)
+        clipped = False
+        if self.saturation is not None:
+            clipped = bool(np.any(self._u > self.saturation.upper) or np.any(self._u < self.saturation.lower))
+            self.saturation.apply(self._u)
+        if not clipped:
+            np.matmul(self._C, signal, out=self._e)
+            np.subtract(self._r, self._e, out=self._e)
+            self._e *= self.dt_s
+            self._xi += self._e
+        return self._u
