@@ -8,13 +8,14 @@ A :class:`~structctl_ros.core.errors.StructCtlError` is printed as one clear lin
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from typing import Sequence
 
+from structctl_ros.commands import bag, design, model, run, selftest, shm
 from structctl_ros.core.errors import StructCtlError
 
-SUBCOMMANDS = ("model", "design", "run", "bag", "selftest", "shm")
+#: subcommand -> module with ``add_parser(subparsers)`` and ``run(args) -> int``
+SUBCOMMANDS = {"model": model, "design": design, "run": run, "bag": bag, "selftest": selftest, "shm": shm}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,13 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Active control of flexible structures: model, design, run, record.",
     )
     subparsers = parser.add_subparsers(dest="command", required=True)
-    for name in SUBCOMMANDS:
-        try:
-            module = importlib.import_module(f"structctl_ros.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"structctl_ros.commands.{name}":
-                raise
-            continue
+    for module in SUBCOMMANDS.values():
         sub = module.add_parser(subparsers)
         sub.set_defaults(_run=module.run)
     return parser
