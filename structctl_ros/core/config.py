@@ -93,7 +93,7 @@ _STRUCTURES = {
     }),
 }
 
-#: keys of a ``type: lagrangian`` structure besides the model keys of ``core/lagrange.py``
+#: keys of a ``type: lagrangian`` structure besides the model keys of ``core/lagrange/``
 LAGRANGIAN_STRUCTURE_KEYS = ("model_file", "model_source", "linearize_about", "input_limits_n")
 
 _LINEARIZE_ABOUT = Record({
@@ -103,7 +103,7 @@ _LINEARIZE_ABOUT = Record({
 
 
 class _Lagrangian(Record):
-    """``type: lagrangian``: model keys inline (``core/lagrange.py`` format; a ``model_file``
+    """``type: lagrangian``: model keys inline (``core/lagrange/`` format; a ``model_file``
     is merged in by :func:`validate_config` first) + ``linearize_about`` + ``input_limits_n``."""
 
     def __init__(self) -> None:
@@ -130,7 +130,7 @@ class _Lagrangian(Record):
 
 
 def lagrangian_model_keys(structure: Mapping) -> dict:
-    """The ``core/lagrange.py`` model mapping of a validated ``type: lagrangian`` structure."""
+    """The ``core/lagrange/`` model mapping of a validated ``type: lagrangian`` structure."""
     return {k: v for k, v in structure.items() if k != "type" and k not in LAGRANGIAN_STRUCTURE_KEYS}
 
 
