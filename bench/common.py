@@ -6,7 +6,9 @@ returning :func:`figure` records; :func:`write_results` stores them in
 ``bench/results/SUMMARY.md`` from every result file present.
 
 Timing on shared machines is noisy, so a figure is always a ratio to a baseline measured
-in the same run, reported next to both absolute values.
+in the same run, reported next to both absolute values, and -- where the issue defines one --
+to the platform's *floor* measured in the same run (``ratio_to_floor = value / floor_value``:
+what this machine cannot do better than, e.g. a bare DDS ping-pong or a bare tick loop).
 """
 from __future__ import annotations
 
@@ -15,15 +17,19 @@ import json
 import math
 import os
 import platform
+import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Callable, Iterable
 
 __all__ = ["RESULTS_DIR", "Timing", "time_call", "time_once", "environment", "figure",
-           "write_results", "load_results", "write_summary", "ratio", "python_executable"]
+           "write_results", "load_results", "write_summary", "ratio", "floor_ratio", "floor_met",
+           "python_executable", "ros_env", "stop_sessions"]
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
+REPO = Path(__file__).resolve().parents[1]
 
 
 # --------------------------------------------------------------------------- timing
@@ -86,6 +92,30 @@ def ratio(baseline: float | None, ours: float | None) -> float | None:
     if not (math.isfinite(baseline) and math.isfinite(ours)) or ours <= 0:
         return None
     return baseline / ours
+
+
+def floor_ratio(value: float | None, floor_value: float | None) -> float | None:
+    """``value / floor_value`` (how far above the platform's floor; 1 = at the floor) when
+    both are finite and the floor is positive, else None."""
+    if value is None or floor_value is None:
+        return None
+    if not (math.isfinite(value) and math.isfinite(floor_value)) or floor_value <= 0:
+        return None
+    return value / floor_value
+
+
+def floor_met(value: float | None, floor_value: float | None, floor_target: float | None) -> bool | None:
+    """``value / floor_value <= floor_target``; None without a target, a value or a floor.
+
+    A floor of exactly 0 (e.g. a bare loop that missed no deadline) admits only 0: met when
+    ``value == 0``, not met otherwise (the ratio is then undefined and reported as None).
+    """
+    if floor_target is None or value is None or floor_value is None:
+        return None
+    if floor_value == 0 and math.isfinite(value):
+        return bool(value == 0)
+    r = floor_ratio(value, floor_value)
+    return None if r is None else bool(r <= floor_target)
 
 
 # --------------------------------------------------------------------------- environment
@@ -157,7 +187,8 @@ def latency_stats(latency_s, *, warmup_samples: int) -> dict:
 
 def figure(name: str, case: str, value: float | None, unit: str, baseline_value: float | None, *,
            baseline: str, target: float | None = None, higher_is_better: bool = True,
-           limit: float | None = None, **details) -> dict:
+           limit: float | None = None, floor: str | None = None, floor_value: float | None = None,
+           floor_target: float | None = None, **details) -> dict:
     """One result record.
 
     Parameters
@@ -177,6 +208,14 @@ def figure(name: str, case: str, value: float | None, unit: str, baseline_value:
     limit : float, optional
         Absolute target on ``value`` itself, in ``unit``: met when ``value < limit``
         (e.g. p99 < 1 ms, miss fraction < 0.1 %); ``limit_met`` None without a value.
+    floor : str, optional
+        What the platform floor of this figure is (None: the figure has no floor).
+    floor_value : float, optional
+        The floor measured in the same run, in ``unit`` (None: not measured, say why in
+        ``details``).
+    floor_target : float, optional
+        Target on ``ratio_to_floor = value / floor_value``: met when ``ratio_to_floor <=
+        floor_target`` (:func:`floor_met`).
     **details
         Extra JSON-serializable fields (status, verdicts, accuracy, ...).
 
@@ -184,15 +223,19 @@ def figure(name: str, case: str, value: float | None, unit: str, baseline_value:
     -------
     dict
         ``{name, case, value, unit, baseline, baseline_value, ratio, target, met, limit,
-        limit_met, ...}`` with ``ratio = baseline_value / value`` (a speed-up for times)
-        and ``met`` None when there is no target or no ratio.
+        limit_met, floor, floor_value, ratio_to_floor, floor_target, floor_met, ...}`` with
+        ``ratio = baseline_value / value`` (a speed-up for times), ``ratio_to_floor =
+        value / floor_value`` and ``met`` / ``floor_met`` None when there is no target or
+        no ratio.
     """
     r = ratio(baseline_value, value)
     met = None if target is None or r is None else bool(r >= target if higher_is_better else r <= target)
     limit_met = None if limit is None or value is None else bool(value < limit)
     rec = {"name": name, "case": case, "value": value, "unit": unit, "baseline": baseline,
            "baseline_value": baseline_value, "ratio": r, "target": target, "met": met,
-           "limit": limit, "limit_met": limit_met}
+           "limit": limit, "limit_met": limit_met, "floor": floor, "floor_value": floor_value,
+           "ratio_to_floor": floor_ratio(value, floor_value), "floor_target": floor_target,
+           "floor_met": floor_met(value, floor_value, floor_target)}
     rec.update(details)
     return rec
 
@@ -261,8 +304,27 @@ def _row(doc: dict, rec: dict) -> str:
     return "| " + " | ".join(c.replace("|", "/") for c in cells) + " |"
 
 
+def _floor_row(doc: dict, rec: dict) -> str:
+    unit = rec.get("unit", "")
+    floor = _fmt(rec.get("floor_value"), unit)
+    if rec.get("floor_value") is None and rec.get("floor_status"):
+        floor = str(rec["floor_status"])
+    r = rec.get("ratio_to_floor")
+    cells = [doc.get("benchmark", "?") + (" (smoke)" if doc.get("smoke") else ""),
+             f"{rec.get('name', '?')}: {rec.get('case', '')}",
+             _fmt(rec.get("value"), unit), str(rec.get("floor")), floor,
+             (_fmt(r) + "x") if r is not None else "-",
+             ("<= " + _fmt(rec["floor_target"]) + "x") if rec.get("floor_target") is not None else "-",
+             _fmt(rec.get("floor_met")),
+             ("< " + _fmt(rec["limit"], unit)) if rec.get("limit") is not None else "-",
+             _fmt(rec.get("limit_met"))]
+    return "| " + " | ".join(c.replace("|", "/") for c in cells) + " |"
+
+
 def write_summary(results_dir: Path = RESULTS_DIR, *, docs: Iterable[dict] | None = None) -> Path:
-    """Regenerate ``results_dir/SUMMARY.md``: one table row per record of every result file."""
+    """Regenerate ``results_dir/SUMMARY.md``: one table row per record of every result file,
+    then one row per figure that has a platform floor (ours, the floor, ``ours / floor``,
+    its target and whether it is met, next to the absolute target)."""
     docs = load_results(results_dir) if docs is None else list(docs)
     lines = ["# Benchmark summary", "",
              "Generated by `python -m bench.run_all` from `bench/results/*.json`; ratio = "
@@ -279,6 +341,14 @@ def write_summary(results_dir: Path = RESULTS_DIR, *, docs: Iterable[dict] | Non
               "|---|---|---|---|---|---|---|---|---|"]
     for d in docs:
         lines += [_row(d, rec) for rec in d.get("records", [])]
+    floored = [(d, rec) for d in docs for rec in d.get("records", []) if rec.get("floor")]
+    if floored:
+        lines += ["", "## Against the platform floor", "",
+                  "The floor is measured in the same run (see `bench/README.md`); ours / floor = "
+                  "1 is the best this machine allows.", "",
+                  "| benchmark | case | ours | floor | floor value | ours / floor | target (ours / floor) "
+                  "| met | absolute target | met |", "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [_floor_row(d, rec) for d, rec in floored]
     results_dir.mkdir(parents=True, exist_ok=True)
     path = results_dir / "SUMMARY.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -288,3 +358,29 @@ def write_summary(results_dir: Path = RESULTS_DIR, *, docs: Iterable[dict] | Non
 def python_executable() -> str:
     """The interpreter running the benchmarks (for subprocess baselines)."""
     return sys.executable
+
+
+# --------------------------------------------------------------------------- processes
+
+def ros_env(*, salt: int) -> dict[str, str]:
+    """Environment of benchmark ROS processes: a fresh ``ROS_DOMAIN_ID`` (1..101, from the
+    pid, ``salt`` and the clock), localhost discovery unless set, this checkout importable."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(1 + (os.getpid() * int(salt) + int(time.time() * 1000)) % 101)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
+    return env
+
+
+def stop_sessions(procs: Iterable[subprocess.Popen], *, wait_s: float = 5.0) -> None:
+    """SIGINT, then SIGKILL, the process group of each still-running ``proc`` (each started
+    with ``start_new_session=True``), waiting up to ``wait_s`` after each signal."""
+    for proc in procs:
+        for sig in (signal.SIGINT, signal.SIGKILL):
+            if proc.poll() is None:
+                try:
+                    os.killpg(proc.pid, sig)
+                    proc.wait(timeout=wait_s)
+                except (ProcessLookupError, subprocess.TimeoutExpired):
+                    pass

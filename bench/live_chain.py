@@ -10,7 +10,6 @@ scenario for the relay-chain baseline (:mod:`bench.relay_chain`).
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -39,19 +38,16 @@ def scenario_file(directory: Path, *, base: Path = TWO_MASS, rate_hz: float | No
 
 def sizes(config: Path, design_states: int | None = None) -> tuple[int, int, int]:
     """``(p sensors, m actuators, ns estimate states)`` of a scenario."""
-    from structctl_ros.core.config import load_scenario
+    from structctl_ros.core.scenario import load_scenario
 
     sc = load_scenario(config)
     return len(sc.sensors), len(sc.actuators), int(design_states or sc.discrete.n_states)
 
 
 def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(1 + (os.getpid() * 17 + int(time.time() * 1000)) % 101)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
-    return env
+    from .common import ros_env
+
+    return ros_env(salt=17)
 
 
 def run_suite(config: Path, run_dir: Path, *, duration_s: float, lockstep: bool = False,

@@ -18,7 +18,10 @@ recorded.
 
 Platform floor (record ``tick_loop_miss_fraction``, per rate and scheduling mode): a bare
 Python loop ticking on the same absolute deadlines with no ROS and no work
-(:mod:`bench.tick_floor`), run alone for the same duration. No chain can miss less.
+(:mod:`bench.tick_floor`), run alone for the same duration. No chain can miss less. Every
+``deadline_miss_fraction`` record carries the floor of its rate and scheduling mode:
+``ratio_to_floor = ours / floor``, target ``floor_target`` = 1.2 (``floor_met``; a floor
+of 0 misses is met only by 0 misses).
 """
 from __future__ import annotations
 
@@ -45,6 +48,8 @@ VARIANTS = (("", (), 0, RATES_HZ),
             (" no supervisor rt", ("--no-supervisor", *_RT), RT_PRIORITY, (1000,)))
 SMOKE_VARIANTS = 2
 BASELINE = "bare rclpy relay chain (bench/relay_chain.py, rclpy wall timer), same duration and scheduling"
+FLOOR = "bare tick loop (tick_floor.py)"
+FLOOR_TARGET = 1.2  # ours / floor
 
 
 def _fraction(stats: dict) -> float | None:
@@ -64,8 +69,10 @@ def run(smoke: bool) -> list[dict]:
         for rate in (SMOKE_RATES_HZ if smoke else RATES_HZ):
             config = scenario_file(tmp, rate_hz=rate, duration_s=duration + 1.0, name=f"two_mass_{rate}hz")
             relays: dict[int, dict] = {}
+            floors: dict[int, dict] = {}
             for prio in sorted({v[2] for v in variants}):
-                out.append(floor_record(rate, duration, prio, run_floor(rate, duration, realtime_priority=prio)))
+                floors[prio] = run_floor(rate, duration, realtime_priority=prio)
+                out.append(floor_record(rate, duration, prio, floors[prio]))
             for i, (label, extra, prio, rates) in enumerate(variants):
                 if rate not in rates:
                     continue
@@ -73,17 +80,25 @@ def run(smoke: bool) -> list[dict]:
                     relays[prio] = run_chain(rate, duration, sizes(config), timeout_s=duration * 3 + 120,
                                              realtime_priority=prio)
                 ours = run_suite(config, tmp / f"run_{rate}_{i}", duration_s=duration, extra=extra)
-                out.append(record(rate, duration, label, ours, relays[prio], prio))
+                out.append(record(rate, duration, label, ours, relays[prio], prio, floor=floors[prio]))
     return out
 
 
-def record(rate: float, duration: float, label: str, ours: dict, relay: dict, priority: int) -> dict:
+def record(rate: float, duration: float, label: str, ours: dict, relay: dict, priority: int, *,
+           floor: dict | None = None) -> dict:
+    """One ``deadline_miss_fraction`` record; ``floor``: :func:`bench.tick_floor.run_floor`'s
+    result for the same rate, duration and scheduling (None: no floor measured)."""
     plant = ours["plant"]
     frac, base = _fraction(plant), _fraction(relay)
+    floor_kw = {} if floor is None else {"floor": FLOOR, "floor_value": _fraction(floor),
+                                         "floor_target": FLOOR_TARGET,
+                                         "floor_deadline_misses": floor.get("deadline_misses"),
+                                         "floor_ticks": floor.get("period_s_count"),
+                                         "floor_scheduling_error": floor.get("scheduling_error")}
     return figure("deadline_miss_fraction", f"{rate} Hz, {duration:g} s{label}", frac, "1", base,
-                  baseline=BASELINE, higher_is_better=True, limit=TARGET_FRACTION,
+                  baseline=BASELINE, higher_is_better=True, limit=TARGET_FRACTION, **floor_kw,
                   rate_hz=rate, duration_s=duration, realtime_priority=priority,
-                  ticks=plant.get("period_s_count"),
+                  variant=label.strip() or "time-shared", ticks=plant.get("period_s_count"),
                   deadline_misses=plant.get("deadline_misses"),
                   baseline_deadline_misses=relay.get("deadline_misses"),
                   period_s_mean=plant.get("period_s_mean"), period_s_max=plant.get("period_s_max"),

@@ -23,6 +23,12 @@ M Phi_c Phi_c^T M)``, for ``method="scipy"`` and ``"slycot"``, each in a subproc
 a time cap on the ``lqr`` call. Reported: "ok" with its time, "failed" (exception text),
 "unstable" (``max Re eig(A - B K) > 0``, value reported) or "timeout". Only the ``lqr``
 call is timed for the baseline (model assembly and its eigenvalue check are not).
+
+Absolute target (full run only, :mod:`bench.design_targets`): design + full-model
+verification of the largest shipped model (``config/``) and of a 10 000-DOF cantilever in
+< 10 s (records ``design_verify_time``, no baseline). The smoke run leaves them out: it
+keeps to the baseline comparisons (``test/test_bench_smoke.py`` checks their statuses);
+``test/test_bench_floors.py`` runs them on a small beam.
 """
 from __future__ import annotations
 
@@ -325,6 +331,10 @@ def run(smoke: bool) -> list[dict]:
     with tempfile.TemporaryDirectory(prefix="p3_") as tmp:
         for case in cases:
             records += _case(case, cap, Path(tmp))
+        if not smoke:
+            from . import design_targets
+
+            records += design_targets.records(Path(tmp))
     return records
 
 

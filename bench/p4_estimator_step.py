@@ -19,6 +19,15 @@ compared for equality). Baseline: ``filterpy.kalman.KalmanFilter.predict(u)`` +
 recursion, O(n^3) per step). Both run the same measurement sequence (a simulated
 noisy plant); the estimates are compared at every step (max abs and relative
 difference recorded).
+
+Absolute target: at most ``LIMIT_N2000_S`` = 50 us per step at n = 2000 for modal designs
+(the record's ``limit`` at n = 2000). A runtime ``modal`` variant -- a class named in
+``MODAL_ESTIMATORS`` in :mod:`structctl_ros.core.control.runtime`, constructed like
+:class:`DiscreteKalmanEstimator` from ``(Ad, Bd, C, D, K)`` of the modal-coordinate filter
+and implementing the same filter (an O(n) step exploiting the modal block structure) -- is
+measured in every case when the runtime offers one (record ``modal ...``, estimates compared
+with the dense filter's); otherwise one record of the largest case says it was skipped
+(``baseline_status`` "skipped", no value).
 """
 from __future__ import annotations
 
@@ -35,7 +44,10 @@ DARE_MAX_STATES = 200
 CASES = ({"r": 10, "steps": 200}, {"r": 100, "steps": 200}, {"r": 1000, "steps": 5})
 SMOKE_CASES = ({"r": 10, "steps": 200}, {"r": 30, "steps": 100})
 TARGET_N200 = 10.0
+LIMIT_N2000_S = 50e-6     # s per step at n = 2000 (modal designs)
+LIMIT_STATES = 2000
 EQUAL_RTOL = 1e-9
+MODAL_ESTIMATORS = ("ModalKalmanEstimator", "ModalDiscreteKalmanEstimator")
 
 
 def modal_model(r: int):
@@ -141,7 +153,59 @@ def run_filterpy(kf, f: dict, u: np.ndarray, y: np.ndarray, out: np.ndarray | No
             out[k] = kf.x[:, 0]
 
 
-def _case(r: int, steps: int) -> list[dict]:
+def modal_estimator_class():
+    """The runtime's modal estimator class (the first of ``MODAL_ESTIMATORS`` it defines), or None."""
+    from structctl_ros.core.control import runtime
+
+    for name in MODAL_ESTIMATORS:
+        cls = getattr(runtime, name, None)
+        if cls is not None:
+            return cls
+    return None
+
+
+def _diff(x: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
+    """(max abs difference, relative to max |ref|) of two estimate sequences."""
+    abs_diff = float(np.max(np.abs(x - ref)))
+    return abs_diff, abs_diff / max(float(np.max(np.abs(ref))), np.finfo(float).tiny)
+
+
+def _limit(n: int) -> float | None:
+    return LIMIT_N2000_S if n == LIMIT_STATES else None
+
+
+def modal_record(cls, f: dict, u: np.ndarray, y: np.ndarray, x_dense: np.ndarray, fp_s: float, *,
+                 case: str, base: str) -> dict:
+    """The ``modal`` variant's record: ``cls(Ad, Bd, C, D, K)`` on the same sequence, its
+    estimates compared with the dense filter's ``x_dense`` (steps, n); ``fp_s``: filterpy's
+    time per step. A construction error is recorded as ``baseline_status`` "failed"."""
+    steps, n = x_dense.shape
+    label = f"modal {cls.__name__} {case}"
+    common = {"n_states": n, "steps": steps, "variant": "modal", "estimator_class": cls.__name__}
+    try:
+        est = cls(f["Ad"], f["Bd"], f["C"], f["D"], f["K"])
+    except Exception as exc:  # noqa: BLE001 - an unusable variant is reported, not fatal
+        return figure("estimator_step", label, None, "s/step", fp_s, baseline=base, limit=_limit(n),
+                      baseline_status="failed", error=f"{type(exc).__name__}: {exc}"[:500], **common)
+    x_modal = np.empty_like(x_dense)
+    run_ours(est, u, y, x_modal)
+    abs_diff, rel_diff = _diff(x_modal, x_dense)
+    t = time_call(lambda: run_ours(est, u, y), repeats=7, warmup=1)
+    return figure("estimator_step", label, t.best / steps, "s/step", fp_s, baseline=base, limit=_limit(n),
+                  baseline_status="ok", max_estimate_abs_diff=abs_diff, max_estimate_rel_diff=rel_diff,
+                  estimates_equal=bool(rel_diff <= EQUAL_RTOL), ours_median_s_per_step=t["median"] / steps,
+                  **common)
+
+
+def skipped_modal_record(n: int) -> dict:
+    """The record saying that the runtime has no modal variant (nothing measured)."""
+    return figure("estimator_step", f"modal variant n={n} states: not in structctl_ros.core.control.runtime",
+                  None, "s/step", None, baseline="filterpy KalmanFilter predict()+update()", limit=_limit(n),
+                  baseline_status="skipped", n_states=n, variant="modal",
+                  note=f"none of {', '.join(MODAL_ESTIMATORS)} is defined by the runtime")
+
+
+def _case(r: int, steps: int, modal_cls=None) -> list[dict]:
     from structctl_ros.core.control.runtime import KalmanBucyEstimator
 
     ss = modal_model(r)
@@ -152,8 +216,7 @@ def _case(r: int, steps: int) -> list[dict]:
     x_ours, x_fp = np.empty((steps, n)), np.empty((steps, n))
     run_ours(est, u, y, x_ours)
     run_filterpy(kf, f, u, y, x_fp)
-    abs_diff = float(np.max(np.abs(x_ours - x_fp)))
-    rel_diff = abs_diff / max(float(np.max(np.abs(x_fp))), np.finfo(float).tiny)
+    abs_diff, rel_diff = _diff(x_ours, x_fp)
     fp_repeats = 3 if n <= DARE_MAX_STATES else 1
     t_ours = time_call(lambda: run_ours(est, u, y), repeats=7, warmup=1)
     t_fp = time_call(lambda: run_filterpy(kf, f, u, y), repeats=fp_repeats, warmup=0)
@@ -168,18 +231,26 @@ def _case(r: int, steps: int) -> list[dict]:
               "ours_median_s_per_step": t_ours["median"] / steps, "baseline_median_s_per_step":
               t_fp["median"] / steps}
     target = TARGET_N200 if n == 200 else None
-    return [figure("estimator_step", f"DiscreteKalmanEstimator {case}", per["ours"], "s/step", per["fp"],
-                   baseline=base, target=target, baseline_status="ok", **common),
-            figure("estimator_step", f"KalmanBucyEstimator {case} (cost only)", per["kb"], "s/step",
-                   per["fp"], baseline=base, baseline_status="ok", n_states=n, steps=steps,
-                   note="different filter (exact sampling of Kalman-Bucy); not compared for equality")]
+    out = [figure("estimator_step", f"DiscreteKalmanEstimator {case}", per["ours"], "s/step", per["fp"],
+                  baseline=base, target=target, limit=_limit(n), baseline_status="ok", **common),
+           figure("estimator_step", f"KalmanBucyEstimator {case} (cost only)", per["kb"], "s/step",
+                  per["fp"], baseline=base, baseline_status="ok", n_states=n, steps=steps,
+                  note="different filter (exact sampling of Kalman-Bucy); not compared for equality")]
+    if modal_cls is not None:
+        out.append(modal_record(modal_cls, f, u, y, x_ours, per["fp"], case=case, base=base))
+    return out
 
 
 def run(smoke: bool) -> list[dict]:
-    """P4 records: two per state dimension (discrete Kalman, Kalman-Bucy)."""
+    """P4 records: two per state dimension (discrete Kalman, Kalman-Bucy), plus the modal
+    variant's (one per dimension, or one "skipped" record when the runtime has none)."""
+    cases = SMOKE_CASES if smoke else CASES
+    modal_cls = modal_estimator_class()
     records = []
-    for case in (SMOKE_CASES if smoke else CASES):
-        records += _case(case["r"], case["steps"])
+    for case in cases:
+        records += _case(case["r"], case["steps"], modal_cls)
+    if modal_cls is None:
+        records.append(skipped_modal_record(2 * cases[-1]["r"]))
     return records
 
 

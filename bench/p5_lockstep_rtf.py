@@ -9,19 +9,26 @@ Ours: ``structctl run --lockstep --no-supervisor`` (plant_sim, estimator, contro
 separate processes); ``rtf`` = simulated time / wall time between the plant's first and
 last sample publication (``trace.npz`` ``publish_wall_ns``). Baseline: the bare rclpy
 relay chain in lockstep (:mod:`bench.relay_chain` ``--lockstep``, same message sizes).
-``ratio = baseline / ours`` of the wall time per sample (= ours_rtf / relay_rtf). The
-offline core simulation's RTF (``simulate_closed_loop``, same steps) is recorded beside.
+``ratio = baseline / ours`` of the wall time per sample (= ours_rtf / relay_rtf).
+
+Platform floor: the offline core loop of the same scenario and design
+(``simulate_closed_loop``, same number of samples, no ROS; the min of
+``OFFLINE_REPEATS`` runs after a short warm-up), i.e. the numerics alone.
+``ratio_to_floor = ours / floor`` per sample, reported without a ratio target; the target
+is absolute: lockstep at least 2 x real time at 1 kHz, i.e. at most ``LIMIT_S_PER_SAMPLE``
+= 0.5 ms per sample (``limit`` / ``limit_met``). Samples/s and the real-time factor of both
+are beside (``samples_per_s``, ``rtf``, ``floor_samples_per_s``, ``floor_rtf``; ``offline_rtf``
+= ``floor_rtf``).
 """
 from __future__ import annotations
 
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from .common import figure
+from .common import figure, time_call
 from .live_chain import REPO, run_suite, scenario_file, sizes
 from .relay_chain import run_chain
 
@@ -32,6 +39,11 @@ DURATION_S = 3.0
 SMOKE_MODES = (10,)
 SMOKE_DURATION_S = 1.0
 BASELINE = "bare rclpy relay chain in lockstep (bench/relay_chain.py --lockstep), same message sizes"
+FLOOR = "offline core loop (simulate_closed_loop)"
+RATE_HZ = 1000.0
+LIMIT_S_PER_SAMPLE = 0.5e-3  # lockstep >= 2 x real time at 1 kHz
+OFFLINE_REPEATS = 3
+OFFLINE_WARMUP_STEPS = 10
 
 
 def beam_config(directory: Path, r: int, duration_s: float) -> Path:
@@ -41,15 +53,18 @@ def beam_config(directory: Path, r: int, duration_s: float) -> Path:
                          model={"coordinates": "modal", "n_modes": r})
 
 
-def offline_rtf(config: Path, design_path: Path, n_steps: int) -> float:
-    from structctl_ros.core.closed_loop import simulate_closed_loop
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import load_design
+def offline_time_per_sample(config: Path, design_path: Path, n_steps: int, *,
+                            repeats: int = OFFLINE_REPEATS) -> float:
+    """Wall time per sample (s) of ``simulate_closed_loop`` over ``n_steps`` samples: the min
+    over ``repeats`` runs, after an untimed ``OFFLINE_WARMUP_STEPS``-sample run."""
+    from structctl_ros.core.sim.closed_loop import simulate_closed_loop
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control import load_design
 
     sc, design = load_scenario(config), load_design(design_path)
-    t0 = time.perf_counter()
-    simulate_closed_loop(sc, design, n_steps=n_steps)
-    return n_steps * sc.dt_s / (time.perf_counter() - t0)
+    simulate_closed_loop(sc, design, n_steps=min(OFFLINE_WARMUP_STEPS, n_steps))
+    timing = time_call(lambda: simulate_closed_loop(sc, design, n_steps=n_steps), repeats=repeats, warmup=0)
+    return timing.best / n_steps
 
 
 def live_rtf(run_dir: Path) -> float | None:
@@ -61,8 +76,31 @@ def live_rtf(run_dir: Path) -> float | None:
     return (wall.size - 1) * dt / span if wall.size > 1 and span > 0 else None
 
 
+def record(n_states: int, n_steps: int, rtf: float | None, relay: dict, floor_s: float | None, *,
+           ours: dict, dt_s: float = 1.0 / RATE_HZ) -> dict:
+    """One ``lockstep_wall_per_sample`` record (s per sample; ratio = relay / ours).
+
+    ``rtf``: our lockstep real-time factor (None: no response); ``relay``: the relay chain's
+    stats (``rtf``); ``floor_s``: the offline loop's time per sample; ``ours``:
+    :func:`bench.live_chain.run_suite`'s result.
+    """
+    per = None if not rtf else dt_s / rtf
+    base = None if not relay.get("rtf") else dt_s / relay["rtf"]
+    floor_rtf = None if not floor_s else dt_s / floor_s
+    return figure("lockstep_wall_per_sample", f"{n_states} states, {n_steps} samples", per, "s", base,
+                  baseline=BASELINE, limit=LIMIT_S_PER_SAMPLE, floor=FLOOR, floor_value=floor_s,
+                  rtf=rtf, samples_per_s=None if not per else 1.0 / per,
+                  floor_rtf=floor_rtf, floor_samples_per_s=None if not floor_s else 1.0 / floor_s,
+                  offline_rtf=floor_rtf, baseline_rtf=relay.get("rtf"),
+                  n_states=n_states, healthy=ours["summary"].get("healthy"),
+                  lockstep_timeouts=ours["plant"].get("lockstep_timeouts"),
+                  latency_s_p50=ours["plant"].get("latency_s_p50"),
+                  baseline_latency_s_p50=relay.get("latency_s_p50"),
+                  baseline_status="ok" if base is not None else "failed")
+
+
 def run(smoke: bool) -> list[dict]:
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control import load_design
 
     modes, duration = (SMOKE_MODES, SMOKE_DURATION_S) if smoke else (MODES, DURATION_S)
     out = []
@@ -76,17 +114,8 @@ def run(smoke: bool) -> list[dict]:
             rtf = live_rtf(run_dir) if ours["summary"].get("response") else None
             p, m, _ = sizes(config)
             design_states = len(load_design(run_dir / "design.json").state_names)
-            relay = run_chain(1000.0, duration, (p, m, design_states), lockstep=True, timeout_s=600)
-            n_steps = int(round(duration * 1000))
-            # figure: wall time per sample (s); ratio = relay / ours
-            per = None if not rtf else 1e-3 / rtf
-            base = None if not relay.get("rtf") else 1e-3 / relay["rtf"]
-            out.append(figure("lockstep_wall_per_sample", f"{2 * r} states, {n_steps} samples", per, "s",
-                              base, baseline=BASELINE, rtf=rtf, baseline_rtf=relay.get("rtf"),
-                              offline_rtf=offline_rtf(config, run_dir / "design.json", n_steps),
-                              n_states=2 * r, healthy=ours["summary"].get("healthy"),
-                              lockstep_timeouts=ours["plant"].get("lockstep_timeouts"),
-                              latency_s_p50=ours["plant"].get("latency_s_p50"),
-                              baseline_latency_s_p50=relay.get("latency_s_p50"),
-                              baseline_status="ok" if base is not None else "failed"))
+            relay = run_chain(RATE_HZ, duration, (p, m, design_states), lockstep=True, timeout_s=600)
+            n_steps = int(round(duration * RATE_HZ))
+            floor_s = offline_time_per_sample(config, run_dir / "design.json", n_steps)
+            out.append(record(2 * r, n_steps, rtf, relay, floor_s, ours=ours))
     return out

@@ -54,6 +54,7 @@ WRITE_REPEATS, SMOKE_WRITE_REPEATS = 5, 3
 COMPRESSIONS = ("none", "zstd")
 SINK_NODE = "p6_sink"
 STATS_PERIOD_S = 0.2
+RECORDER_STATS = "/diagnostics"   # the recorder reports its counts there (the sink on ~/stats)
 BASELINE_SINK = "bare rclpy sink (raw subscriptions, recorder QoS, executor spin_once loop, counting only)"
 BASELINE_RAW = "raw mcap.writer.Writer on a buffered file (same chunk size/compression, pre-serialized bytes)"
 
@@ -94,13 +95,23 @@ def _publish(rate: float, count: int, topics: list[str], stats_topic: str, out_p
     pubs = [node.create_publisher(JointState, t, sensor_qos()) for t in topics]
     last = {"stats": {}, "t": time.monotonic()}
 
-    def on_stats(msg):
-        doc = json.loads(msg.data)
+    def on_stats(doc):
         if doc.get("total") != last["stats"].get("total"):
             last["t"] = time.monotonic()
         last["stats"] = doc
 
-    node.create_subscription(String, stats_topic, on_stats, 10)
+    if stats_topic == RECORDER_STATS:   # the recorder's counts: its /diagnostics status
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        def on_diagnostics(msg):
+            for st in msg.status:
+                if st.name == "/recorder":
+                    values = {kv.key: kv.value for kv in st.values}
+                    on_stats({k: int(values[k]) for k in ("total", "write_errors") if k in values})
+
+        node.create_subscription(DiagnosticArray, stats_topic, on_diagnostics, 10)
+    else:
+        node.create_subscription(String, stats_topic, lambda msg: on_stats(json.loads(msg.data)), 10)
     deadline = time.monotonic() + 60
     while not all(p.get_subscription_count() >= 1 for p in pubs) or not last["stats"]:
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -199,7 +210,7 @@ def load_run(kind: str, rate: float, count: int, tmp: Path, env: dict) -> dict:
     if kind == "recorder":
         cmd = ["structctl_ros.nodes.recorder", "--topics", *TOPICS, "-o", str(bag), "--ros-args",
                "-p", f"stats_period_s:={STATS_PERIOD_S}", "-p", "discovery_period_s:=0.2"]
-        stats_topic = "/recorder/stats"
+        stats_topic = RECORDER_STATS
     else:
         cmd, stats_topic = ["bench.p6_recorder", "sink", "--topics", *TOPICS], f"/{SINK_NODE}/stats"
     out = tmp / f"pub_{kind}_{int(rate)}.json"
@@ -348,7 +359,7 @@ def main(argv=None) -> int:
     ap.add_argument("--topics", nargs="+", default=list(TOPICS))
     ap.add_argument("--rate", type=float, default=1000.0, help="total msg/s over the topics")
     ap.add_argument("--count", type=int, default=1000)
-    ap.add_argument("--stats-topic", default="/recorder/stats")
+    ap.add_argument("--stats-topic", default=RECORDER_STATS)
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
     if args.role == "publish":

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -190,11 +189,9 @@ def _stats(latency, period, period_s: float, *, deadline_factor: float = 1.5) ->
 def run_chain(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], *,
               lockstep: bool = False, timeout_s: float = 120.0, realtime_priority: int = 0) -> dict:
     """Start plant, estimator and controller relays on a fresh domain; the plant's stats."""
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(1 + (os.getpid() * 11 + int(time.time() * 1000)) % 101)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *[p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]])
+    from bench.common import ros_env, stop_sessions
+
+    env = ros_env(salt=11)
     size_arg = ",".join(str(s) for s in sizes)
     with tempfile.TemporaryDirectory(prefix="relay_chain_") as tmp:
         out = Path(tmp) / "plant.json"
@@ -213,14 +210,7 @@ def run_chain(rate_hz: float, duration_s: float, sizes: tuple[int, int, int], *,
         except subprocess.TimeoutExpired:
             err = "timeout"
         finally:
-            for proc in [plant, *procs]:
-                for sig in (signal.SIGINT, signal.SIGKILL):
-                    if proc.poll() is None:
-                        try:
-                            os.killpg(proc.pid, sig)
-                            proc.wait(timeout=5)
-                        except (ProcessLookupError, subprocess.TimeoutExpired):
-                            pass
+            stop_sessions([plant, *procs])
         if not out.exists():
             raise RuntimeError(f"relay chain produced no result: {err[-2000:] if err else plant.returncode}")
         return json.loads(out.read_text())

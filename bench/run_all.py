@@ -44,9 +44,14 @@ def _selected(available: dict[str, str], only: str | None) -> dict[str, str]:
 def _print_records(records: list[dict]) -> None:
     for r in records:
         ratio = "-" if r.get("ratio") is None else f"{r['ratio']:.3g}x"
+        floor = ""
+        if r.get("floor"):
+            to_floor = "-" if r.get("ratio_to_floor") is None else f"{r['ratio_to_floor']:.3g}x"
+            floor = (f" floor={r.get('floor_value')} ours/floor={to_floor} floor_target={r.get('floor_target')} "
+                     f"floor_met={r.get('floor_met')}")
         print(f"  {r.get('name')}: {r.get('case')}: ours={r.get('value')} {r.get('unit')} "
               f"baseline={r.get('baseline_value')} ({r.get('baseline_status', 'ok')}) ratio={ratio} "
-              f"target={r.get('target')} met={r.get('met')}", flush=True)
+              f"target={r.get('target')} met={r.get('met')}{floor}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

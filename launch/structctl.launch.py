@@ -36,10 +36,11 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from structctl_ros.commands.run import (NODES, RECORDER, SUPERVISOR, _n_steps, design_for_scenario,
-                                        process_order, supervisor_params, write_params)
-from structctl_ros.core.config import load_scenario
-from structctl_ros.core.control.design import save_design
+from structctl_ros.commands.run import (NODES, RECORDER, SUPERVISOR, _n_steps, process_order,
+                                        supervisor_params, write_params)
+from structctl_ros.core.control.artifact import save_design
+from structctl_ros.core.control.from_scenario import design_for_scenario
+from structctl_ros.core.scenario import load_scenario
 from structctl_ros.core.errors import ConfigError
 from structctl_ros.nodes.common import load_design_param
 

@@ -168,7 +168,7 @@ def multi_law_design_arguments(config: Path):
     output_feedback (output gain on the second sensor), as the node tests use it."""
     import numpy as np
 
-    from structctl_ros.core.config import load_scenario
+    from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.scenario import design_arguments
 
     scenario = load_scenario(config)

@@ -30,7 +30,7 @@ def _next_domain_id() -> int:
 
 
 def pytest_sessionstart(session) -> None:
-    from structctl_ros.dds_shm import remove_zombie_shm
+    from structctl_ros.nodes.dds_shm import remove_zombie_shm
 
     remove_zombie_shm()   # what earlier, killed runs left in /dev/shm
 
@@ -39,7 +39,7 @@ def pytest_sessionstart(session) -> None:
 def ros_domain(monkeypatch):
     """A fresh ROS_DOMAIN_ID for this test (also exported to child processes). Afterwards the
     shared-memory files of the processes it killed are removed (they live in RAM)."""
-    from structctl_ros.dds_shm import remove_zombie_shm
+    from structctl_ros.nodes.dds_shm import remove_zombie_shm
 
     domain = _next_domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))

@@ -21,9 +21,10 @@ from sensor_msgs.msg import JointState
 from structctl_ros.bag.rerun import OPEN_LOOP_NOTE, RerunTopics, rerun
 from structctl_ros.bag.writer import BagWriter
 from structctl_ros.cli import main as structctl
-from structctl_ros.core.closed_loop import design_for, simulate_closed_loop
-from structctl_ros.core.config import load_scenario
-from structctl_ros.core.control.design import save_design
+from structctl_ros.core.control.from_scenario import design_for_scenario as design_for
+from structctl_ros.core.sim.closed_loop import simulate_closed_loop
+from structctl_ros.core.scenario import load_scenario
+from structctl_ros.core.control.artifact import save_design
 from structctl_ros.core.errors import BagError
 from structctl_ros.nodes.common import JointStateEncoder, sample_stamp_ns
 
@@ -157,7 +158,7 @@ def test_cli_writes_csv_png_and_json(case, bag, tmp_path, capsys):
 def test_rerun_uses_no_ros_runtime(case, bag, tmp_path):
     design_path = save_design(case[1], tmp_path / "design.json")
     code = ("import sys; from structctl_ros.bag.rerun import rerun, write_csv, write_plot; "
-            "from structctl_ros.core.control.design import load_design; "
+            "from structctl_ros.core.control.artifact import load_design; "
             f"r = rerun({str(bag)!r}, load_design({str(design_path)!r})); "
             f"write_plot(r, {str(tmp_path / 'p.png')!r}); "
             "assert r.max_abs_diff <= 1e-9; "
@@ -182,7 +183,7 @@ def test_missing_sensors_topic_is_exit_2_one_line(case, tmp_path, capsys):
 def test_live_lockstep_bag_reruns_exactly(tmp_path, ros_domain):
     """``structctl run --lockstep --bag``: rerun with the run's own design reproduces it."""
     from structctl_ros.commands.run import load_trace
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control.artifact import load_design
 
     run_dir, cwd = tmp_path / "run", tmp_path / "cwd"
     cwd.mkdir()

@@ -100,8 +100,8 @@ def test_bad_channel_is_a_design_error():
 
 @pytest.fixture(scope="module")
 def ten_story():
-    from structctl_ros.core.closed_loop import design_for
-    from structctl_ros.core.config import load_scenario
+    from structctl_ros.core.control.from_scenario import design_for_scenario as design_for
+    from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.scenario import design_arguments
 
     scenario = load_scenario(ROOT / "config" / "ten_story_el_centro.yaml")

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import yaml
 
-from structctl_ros.core.config import load_scenario
-from structctl_ros.core.control.design import load_design
+from structctl_ros.core.scenario import load_scenario
+from structctl_ros.core.control.artifact import load_design
 from structctl_ros.core.scenario import design_arguments
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -135,7 +135,7 @@ def test_unstable_design_refused_unless_allowed(tmp_path):
 
 
 def test_plot_response_writes_a_png(tmp_path):
-    from structctl_ros import plots
+    from structctl_ros.core import plots
 
     t = np.linspace(0.0, 1.0, 50)
     path = plots.plot_response(t, np.sin(6 * t), 0.3 * np.sin(6 * t), np.c_[np.cos(t), -np.cos(t)],

@@ -8,10 +8,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from structctl_ros.core.closed_loop import design_for, simulate_closed_loop
-from structctl_ros.core.config import build_scenario, load_scenario, validate_config
+from structctl_ros.core.control.from_scenario import design_for_scenario as design_for
+from structctl_ros.core.sim.closed_loop import simulate_closed_loop
+from structctl_ros.core.config import validate_config
+from structctl_ros.core.scenario import build_scenario, load_scenario
 from structctl_ros.core.errors import ConfigError
-from structctl_ros.core.simulate import simulate_open_loop
+from structctl_ros.core.sim.plants import simulate_open_loop
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 

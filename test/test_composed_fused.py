@@ -29,7 +29,8 @@ TWO_MASS = REPO / "config/two_mass.yaml"
 @pytest.fixture(scope="module")
 def design_file(tmp_path_factory):
     """two_mass design with lqr (default) + imsc + output_feedback."""
-    from structctl_ros.core.control.design import design_from_model, save_design
+    from structctl_ros.core.control.artifact import save_design
+    from structctl_ros.core.control.design import design_from_model
 
     _, plant, kwargs = multi_law_design_arguments(TWO_MASS)
     path = save_design(design_from_model(plant, **kwargs), tmp_path_factory.mktemp("design") / "d.json")
@@ -92,9 +93,9 @@ def _sample(est, stamp: int, y: np.ndarray, u_prev: np.ndarray) -> None:
 
 
 def _reference(design_file, n: int):
-    from structctl_ros.core.closed_loop import simulate_closed_loop
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.sim.closed_loop import simulate_closed_loop
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import load_design
 
     scenario = load_scenario(TWO_MASS)
     return scenario, simulate_closed_loop(scenario, load_design(design_file), n_steps=n)
@@ -259,8 +260,9 @@ def test_bad_local_estimates_are_dropped_and_counted(fused):
 def test_law_switch_at_a_sample_boundary_on_the_local_path(fused, design_file):
     from rclpy.parameter import Parameter
 
-    from structctl_ros.core.control.design import load_design
-    from structctl_ros.core.control.runtime import Saturation, build_law
+    from structctl_ros.core.control.artifact import load_design
+    from structctl_ros.core.control.registry import build_law
+    from structctl_ros.core.control.runtime import Saturation
 
     est, ctl, rec = fused
     _start(est, ctl, rec)
@@ -326,9 +328,9 @@ def procs(tmp_path, ros_domain):
 ])
 def test_composed_lockstep_run_equals_offline_and_is_fused(procs, tmp_path, config, duration_s, extra):
     from structctl_ros.commands.run import load_trace
-    from structctl_ros.core.closed_loop import simulate_closed_loop
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.sim.closed_loop import simulate_closed_loop
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import load_design
 
     run_dir = tmp_path / "run"
     code, out = run_cli(["run", str(REPO / config), "--lockstep", "--composed", "--duration", str(duration_s),
@@ -362,10 +364,11 @@ def test_composed_process_has_no_estimate_subscription(procs, tmp_path, ros_doma
     stats report the local source."""
     from sensor_msgs.msg import JointState
 
-    from structctl_ros.commands.run import design_for_scenario
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import load_design, save_design
-    from structctl_ros.core.control.runtime import Saturation, build_law
+    from structctl_ros.core.control.from_scenario import design_for_scenario
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import load_design, save_design
+    from structctl_ros.core.control.registry import build_law
+    from structctl_ros.core.control.runtime import Saturation
     from structctl_ros.nodes.common import sensor_qos, stamp_to_ns
 
     scenario = load_scenario(TWO_MASS)
@@ -389,7 +392,8 @@ def test_composed_process_has_no_estimate_subscription(procs, tmp_path, ros_doma
         # probe -- so the probe hears every sample from the first (volatile QoS)
         procs.node("composed", common | {"min_output_subscribers": 2}, autostart=True)
         procs.node("plant_sim", common | {"wait_for": "estimator,controller", "duration_s": n * scenario.dt_s,
-                                          "min_output_subscribers": 1}, autostart=True)
+                                          "min_output_subscribers": 1, "command_authority": "any"},
+                   autostart=True)
         assert client.spin_until(lambda: (run_dir / "trace.npz").exists()), procs.log("composed")
         assert client.spin_until(lambda: len(commands) >= n and len(estimates) >= n)
 

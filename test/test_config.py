@@ -9,7 +9,8 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from structctl_ros.core.config import load_config, load_scenario, validate_config
+from structctl_ros.core.config import load_config, validate_config
+from structctl_ros.core.scenario import load_scenario
 from structctl_ros.core.errors import ConfigError
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
@@ -144,7 +145,7 @@ def test_dof_count_matches_built_model():
 
 
 def load_from(raw):
-    from structctl_ros.core.config import build_scenario
+    from structctl_ros.core.scenario import build_scenario
     return build_scenario(validate_config({**raw, "simulation": {"duration_s": 0.01}}))
 
 

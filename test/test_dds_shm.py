@@ -4,7 +4,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from structctl_ros.dds_shm import remove_zombie_shm
+from structctl_ros.nodes.dds_shm import remove_zombie_shm
 
 HOLD = """
 import fcntl, sys

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from _control_fixtures import damped_beam, modal_plant
-from structctl_ros.core.control.design import design_from_model, load_design, save_design
-from structctl_ros.core.control.runtime import build_estimator, build_law
+from structctl_ros.core.control.artifact import load_design, save_design
+from structctl_ros.core.control.design import design_from_model
+from structctl_ros.core.control.registry import build_estimator, build_law
 from structctl_ros.core.errors import ConfigError
 
 

@@ -12,7 +12,7 @@ from structctl_ros.core.discretize import (discretize_noise_van_loan, discretize
 from structctl_ros.core.errors import ConfigError, SimulationError
 from structctl_ros.core.lumped import shear_building, spring_mass_chain
 from structctl_ros.core.modal import modal_analysis
-from structctl_ros.core.simulate import DiscretePlant, simulate_open_loop
+from structctl_ros.core.sim.plants import DiscretePlant, simulate_open_loop
 from structctl_ros.core.statespace import modal_state_space, physical_state_space
 
 DT = 0.02
@@ -199,7 +199,7 @@ def test_plant_steps_decoupled_modes_per_mode_exactly_like_the_dense_product():
     from structctl_ros.core.damping import modal_damping
     from structctl_ros.core.fem import beam_model
     from structctl_ros.core.modal import modal_analysis
-    from structctl_ros.core.simulate import DiscretePlant
+    from structctl_ros.core.sim.plants import DiscretePlant
     from structctl_ros.core.statespace import modal_state_space
 
     beam = beam_model(length_m=2.0, n_elements=60, EI_n_m2=50.0, rho_A_kg_m=1.5)

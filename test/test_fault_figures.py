@@ -1,11 +1,11 @@
-"""The drill figures (``structctl_ros.faults``) computed from recorded samples, without ROS.
+"""The drill figures (``structctl_ros.suite.drills``) computed from recorded samples, without ROS.
 
 ``safe_command`` must count the plant's command timeout from the last command the plant
 applied, also when the probe missed that command (in flight at a SIGKILL)."""
 from __future__ import annotations
 
 from structctl_ros.core.errors import SimulationError
-from structctl_ros.faults import safe_command
+from structctl_ros.suite.drills import safe_command
 
 DT_S = 0.001
 NS = 1_000_000_000

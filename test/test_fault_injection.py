@@ -28,7 +28,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from structctl_ros.faults import (Drill, detection, drill_kill_restart, drill_stall,  # noqa: E402
+from structctl_ros.suite.drills import (Drill, detection, drill_kill_restart, drill_stall,  # noqa: E402
                                   write_figures)
 
 REPO = Path(__file__).resolve().parents[1]

@@ -18,7 +18,8 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from structctl_ros.core.config import build_scenario, validate_config
+from structctl_ros.core.config import validate_config
+from structctl_ros.core.scenario import build_scenario
 from structctl_ros.core.errors import StructCtlError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -98,9 +99,9 @@ def test_mutated_config_fails_cleanly(name, data):
 
 @pytest.fixture(scope="module")
 def design_json(tmp_path_factory):
-    from structctl_ros.commands.run import design_for_scenario
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import save_design
+    from structctl_ros.core.control.from_scenario import design_for_scenario
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import save_design
 
     path = save_design(design_for_scenario(load_scenario(REPO / "config" / "two_mass.yaml")),
                        tmp_path_factory.mktemp("design") / "design.json")
@@ -112,7 +113,7 @@ def design_json(tmp_path_factory):
           derandomize=True)
 @given(data=st.data())
 def test_mutated_design_fails_cleanly(design_json, tmp_path_factory, data):
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control.artifact import load_design
 
     path = data.draw(st.sampled_from(_paths(design_json)), label="path")
     kind = data.draw(KINDS, label="kind")

@@ -26,7 +26,7 @@ pytest.importorskip("rclpy")
 
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from structctl_ros.faults import Drill  # noqa: E402
+from structctl_ros.suite.drills import Drill  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "two_mass.yaml"
@@ -69,7 +69,7 @@ def _names(d, which: str) -> list[str]:
         return [a.name for a in sc.actuators]
     if which == "sensors":
         return [s.name for s in sc.sensors]
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control.artifact import load_design
 
     design = load_design(d.run_dir / "design.json")
     return list(design.state_names) or [f"x{i}" for i in range(design.n_design_states)]

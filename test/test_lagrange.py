@@ -316,5 +316,5 @@ def test_load_lagrangian_missing_file_is_a_config_error(tmp_path):
         load_lagrangian(tmp_path / "nope.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("coordinates: [x\n")
-    with pytest.raises(ConfigError, match="invalid YAML"):
+    with pytest.raises(ConfigError, match="not valid YAML"):
         load_lagrangian(bad)

@@ -17,9 +17,9 @@ CONFIG = REPO / "config/double_pendulum_lqr.yaml"
 
 def test_live_nonlinear_double_pendulum_matches_offline(ros_domain, tmp_path):
     from structctl_ros.commands.run import load_trace
-    from structctl_ros.core.closed_loop import simulate_closed_loop
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.sim.closed_loop import simulate_closed_loop
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import load_design
 
     run_dir = tmp_path / "run"
     env = dict(os.environ, AMENT_PREFIX_PATH=os.environ.get("AMENT_PREFIX_PATH", sys.prefix), PYTHONPATH=str(REPO))

@@ -90,9 +90,9 @@ def _assert_healthy_lockstep_run(run_dir: Path, config: Path, design_file: Path,
     """The supervisor disarmed at ``plant done`` without a fault, and the live trace is the
     offline closed loop of ``design_file`` on ``config`` over ``duration_s``."""
     from structctl_ros.commands.run import load_trace
-    from structctl_ros.core.closed_loop import simulate_closed_loop
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.sim.closed_loop import simulate_closed_loop
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import load_design
 
     sup = json.loads((run_dir / "supervisor.json").read_text())
     st = sup["stats"]
@@ -114,9 +114,9 @@ def _assert_healthy_lockstep_run(run_dir: Path, config: Path, design_file: Path,
 @pytest.mark.slow
 def test_readme_line_runs_to_plant_done_and_exits_0(env, tmp_path):
     """Default scenario, design made at launch: runs to ``plant done``, launch exits by itself."""
-    from structctl_ros.commands.run import design_for_scenario
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control.from_scenario import design_for_scenario
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import load_design
 
     code, text, survivors = _launch_to_end(env, tmp_path / "launch.log", *README_LINE.split()[4:])
     assert code == 0, text[-4000:]
@@ -140,7 +140,7 @@ def test_explicit_config_and_design_from_structctl_design(env, tmp_path):
     every message of the run (lockstep: one sensors / estimate / command / applied per sample)."""
     from rosbags.highlevel import AnyReader
 
-    from structctl_ros.core.config import load_scenario
+    from structctl_ros.core.scenario import load_scenario
 
     config = REPO / "config" / "two_mass.yaml"
     design = tmp_path / "design.json"
@@ -173,9 +173,9 @@ def test_explicit_config_and_design_from_structctl_design(env, tmp_path):
 def test_bad_arguments_fail_at_launch_with_one_line(env, tmp_path, args, argument, detail):
     """Rejected before any node starts: non-zero exit, one error line naming the argument."""
     if any("{other_design}" in a for a in args):   # a design of another scenario than the default
-        from structctl_ros.commands.run import design_for_scenario
-        from structctl_ros.core.config import load_scenario
-        from structctl_ros.core.control.design import save_design
+        from structctl_ros.core.control.from_scenario import design_for_scenario
+        from structctl_ros.core.scenario import load_scenario
+        from structctl_ros.core.control.artifact import save_design
 
         other = tmp_path / "two_mass_design.json"
         save_design(design_for_scenario(load_scenario(REPO / "config" / "two_mass.yaml")), other)

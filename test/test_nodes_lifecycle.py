@@ -19,7 +19,8 @@ CONFIG = REPO / "config/two_mass.yaml"
 @pytest.fixture(scope="module")
 def designs(tmp_path_factory):
     """A design with lqr + imsc + output_feedback, and one made for another config hash."""
-    from structctl_ros.core.control.design import design_from_model, save_design
+    from structctl_ros.core.control.artifact import save_design
+    from structctl_ros.core.control.design import design_from_model
 
     scenario, plant, kwargs = multi_law_design_arguments(CONFIG)
     d = tmp_path_factory.mktemp("designs")
@@ -112,8 +113,9 @@ def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs, co
     in-process, no controller subscription on ``estimate``)."""
     from sensor_msgs.msg import JointState
 
-    from structctl_ros.core.control.design import load_design
-    from structctl_ros.core.control.runtime import Saturation, build_law
+    from structctl_ros.core.control.artifact import load_design
+    from structctl_ros.core.control.registry import build_law
+    from structctl_ros.core.control.runtime import Saturation
     from structctl_ros.nodes.common import sensor_qos, stamp_to_ns
 
     estimates: dict[int, np.ndarray] = {}
@@ -130,7 +132,8 @@ def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs, co
     else:
         procs.node("estimator", _params(designs, lockstep=True, **readers), autostart=True)
         procs.node("controller", _params(designs, lockstep=True, law="lqr", **readers), autostart=True)
-    procs.node("plant_sim", _params(designs, lockstep=True, wait_for="estimator,controller"), autostart=True)
+    procs.node("plant_sim", _params(designs, lockstep=True, wait_for="estimator,controller",
+                                    command_authority="any"), autostart=True)   # no supervisor
     assert client.spin_until(lambda: len(commands) >= 200)
     ok, why = client.set_parameter("controller", "law", "no_such_law")
     assert not ok and "unknown law" in why
@@ -219,7 +222,7 @@ def test_plant_drops_future_and_malformed_commands(procs, client, designs):
     pub = client.node.create_publisher(JointState, "command", sensor_qos())
     # the probe's readers counted: y_0 is published once, on a volatile topic
     procs.node("plant_sim", _params(designs, lockstep=True, lockstep_timeout_s=600.0,
-                                    min_output_subscribers=1), autostart=True)
+                                    min_output_subscribers=1, command_authority="any"), autostart=True)
     _wait_matched(client, pub)
     assert client.spin_until(lambda: len(sensors) >= 1)   # y_0 published, plant waits for u_0
 
@@ -246,6 +249,6 @@ def test_plant_drops_future_and_malformed_commands(procs, client, designs):
 
 
 def build_state_names(designs):
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control.artifact import load_design
 
     return load_design(designs["good"]).state_names

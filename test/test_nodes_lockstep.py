@@ -34,9 +34,9 @@ def _lockstep_run(procs, tmp_path, config: str, duration_s: float, *extra: str):
                                                ("config/ten_story_el_centro.yaml", 1.0)])
 def test_lockstep_matches_offline_closed_loop(procs, tmp_path, config, duration_s):
     from structctl_ros.commands.run import load_trace
-    from structctl_ros.core.closed_loop import simulate_closed_loop
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.sim.closed_loop import simulate_closed_loop
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import load_design
 
     code, summary, run_dir = _lockstep_run(procs, tmp_path, config, duration_s)
     assert summary["healthy"], summary["problems"]
@@ -65,9 +65,11 @@ def test_lockstep_matches_offline_closed_loop(procs, tmp_path, config, duration_
 def test_direct_output_feedback_runs_without_estimator(procs, tmp_path):
     """``--no-estimator --law output_feedback``: u_k = sat(-G y_k) from the sensors directly."""
     from structctl_ros.commands.run import load_trace
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import design_from_model, save_design
-    from structctl_ros.core.control.runtime import Saturation, build_law
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import save_design
+    from structctl_ros.core.control.design import design_from_model
+    from structctl_ros.core.control.registry import build_law
+    from structctl_ros.core.control.runtime import Saturation
     from structctl_ros.core.scenario import design_arguments
 
     scenario = load_scenario(REPO / "config/two_mass.yaml")
@@ -82,7 +84,7 @@ def test_direct_output_feedback_runs_without_estimator(procs, tmp_path):
     assert summary["nodes"] == ["controller", "plant_sim"]
     assert not (run_dir / "estimator.json").exists()
     trace = load_trace(run_dir)
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control.artifact import load_design
 
     law = build_law(load_design(design_path), "output_feedback")
     sat = Saturation(scenario.saturation_n)

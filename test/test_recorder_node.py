@@ -22,12 +22,12 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray
 
 from structctl_ros.bag.reader import BagReader
 from structctl_ros.bag.recover import recover, salvage
 from structctl_ros.core.errors import BagError, ConfigError
-from structctl_ros.nodes.recorder import PARAMETER_DEFAULTS, RecorderNode, validate_parameters
+from structctl_ros.nodes.recorder import PARAMETER_DEFAULTS, RecorderNode, recorded_counts, validate_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
 N = 300  # per topic; 3 topics at ~1 kHz total
@@ -172,15 +172,16 @@ def test_sigkill_leaves_recoverable_file(ros, tmp_path):
     try:
         node = rclpy.create_node("bag_kill_publisher")
         pubs = make_publishers(node, prefix)
-        stats = []
-        node.create_subscription(String, "/recorder/stats", lambda m: stats.append(json.loads(m.data)), 10)
+        stats = []   # the recorder's /diagnostics key/values
+        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: stats.extend(
+            {kv.key: kv.value for kv in st.values} for st in m.status if st.name == "/recorder"), 10)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         assert spin_until(executor, lambda: all(p.get_subscription_count() >= 1
                                                 for p in pubs.values()), timeout_s=30)
         publish_all(pubs)
-        assert spin_until(executor, lambda: bool(stats) and stats[-1]["total"] >= 3 * N, 30)
-        assert stats[-1]["topics"] == {f"{prefix}/{k}": N for k in KINDS}
+        assert spin_until(executor, lambda: bool(stats) and int(stats[-1]["total"]) >= 3 * N, 30)
+        assert recorded_counts(stats[-1]) == {f"{prefix}/{k}": N for k in KINDS}
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)

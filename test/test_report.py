@@ -124,7 +124,7 @@ class Tables(HTMLParser):
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """One lockstep run with ``--bag``: ``(bag dir, run dir, config path, tmp dir)``."""
-    from structctl_ros.dds_shm import remove_zombie_shm
+    from structctl_ros.nodes.dds_shm import remove_zombie_shm
 
     tmp = tmp_path_factory.mktemp("report")
     doc = yaml.safe_load((REPO / "config/two_mass.yaml").read_text())
@@ -223,7 +223,7 @@ def test_spectrum_peak_at_first_natural_frequency(page):
 
 
 def test_design_section_from_attachments(page, recorded):
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control.artifact import load_design
 
     _, result, tables, text = page
     assert any("no scenario" in n for n in result.notes[0]) and not result.notes[1]

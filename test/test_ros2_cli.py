@@ -28,9 +28,9 @@ WAIT_S = 120.0   # upper bound of a wait on an event (never a timing criterion)
 
 @pytest.fixture(scope="module")
 def design_file(tmp_path_factory) -> Path:
-    from structctl_ros.commands.run import design_for_scenario
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import save_design
+    from structctl_ros.core.control.from_scenario import design_for_scenario
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import save_design
 
     path = tmp_path_factory.mktemp("design") / "design.json"
     save_design(design_for_scenario(load_scenario(CONFIG)), path)

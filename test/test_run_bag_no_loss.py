@@ -112,9 +112,9 @@ def test_realtime_200hz_bag_holds_every_message(procs, tmp_path):
 
 
 def test_composed_lockstep_equals_offline_closed_loop(procs, tmp_path):
-    from structctl_ros.core.closed_loop import simulate_closed_loop
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.sim.closed_loop import simulate_closed_loop
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import load_design
 
     n = 500
     summary, run_dir, bag = live_run(procs, tmp_path, TWO_MASS, "--lockstep", "--composed",

@@ -8,7 +8,7 @@ import pytest
 
 from structctl_ros.core.control import _checks as chk
 from structctl_ros.core.control.design import design_from_model
-from structctl_ros.core.control.runtime import build_estimator, build_law
+from structctl_ros.core.control.registry import build_estimator, build_law
 from structctl_ros.core.control.sampled_verification import (SampledController, controller_for, delayed_zoh,
                                                              output_feedback_controller, sampled_loop,
                                                              verify_controller, verify_sampled)

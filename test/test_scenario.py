@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from structctl_ros.core import ground_motion
-from structctl_ros.core.config import build_scenario, load_config, load_scenario, validate_config
+from structctl_ros.core.config import load_config, validate_config
+from structctl_ros.core.scenario import build_scenario, load_scenario
 from structctl_ros.core.errors import ConfigError
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"

@@ -36,9 +36,9 @@ TIMING_KEYS = ("period_s_mean", "period_s_std", "period_s_max", "deadline_misses
 
 # ------------------------------------------------------------------------------ helpers
 def make_design(path: Path, *, unstable: bool = False) -> Path:
-    from structctl_ros.commands.run import design_for_scenario
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import save_design
+    from structctl_ros.core.control.from_scenario import design_for_scenario
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import save_design
 
     design = design_for_scenario(load_scenario(CONFIG))
     if unstable:

@@ -157,8 +157,8 @@ def load_run(bag: str | Path, *, config: str | Path | None = None,
     ConfigError
         An explicit or attached config / design is invalid.
     """
-    from structctl_ros.core.config import load_scenario
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.artifact import load_design
 
     reader = BagReader(bag)
     topics = reader.topics()
@@ -201,7 +201,7 @@ def load_run(bag: str | Path, *, config: str | Path | None = None,
 def displacement(run: RunData) -> tuple[tuple[str, ...], np.ndarray]:
     """``(dof_names, (N, n_dof) q)`` from ``/truth`` (physical even for modal models when the
     scenario is known; else the position half ``[q; q']`` of the state, names as recorded)."""
-    from structctl_ros.core.closed_loop import physical_displacement
+    from structctl_ros.core.sim.closed_loop import physical_displacement
 
     truth = run.signals["/truth"]
     sc = run.scenario
@@ -214,7 +214,7 @@ def displacement(run: RunData) -> tuple[tuple[str, ...], np.ndarray]:
 def uncontrolled_displacement(run: RunData) -> np.ndarray | None:
     """``(N, n_dof)`` open-loop displacement under the scenario's disturbance at the truth's
     sample times (nan past the scenario's duration); None without a scenario that fits."""
-    from structctl_ros.core.closed_loop import simulate_closed_loop
+    from structctl_ros.core.sim.closed_loop import simulate_closed_loop
 
     sc = run.scenario
     if sc is None or run.signals["/truth"].values.shape[1] != sc.discrete.n_states:
@@ -364,7 +364,7 @@ def design_info(run: RunData) -> dict[str, Any]:
 
     ``scenario``: name, description, structure type, DOFs, actuators, sensors, disturbance;
     ``modes``: ``{frequency_rad_s, frequency_hz, damping_ratio}`` lists (all modes of the
-    structure); ``design``: :func:`structctl_ros.commands.design.design_summary` (closed-loop
+    structure); ``design``: :func:`structctl_ros.core.control.summary.design_summary` (closed-loop
     poles, margins when the loop can be formed).
     """
     out: dict[str, Any] = {}
@@ -381,7 +381,7 @@ def design_info(run: RunData) -> dict[str, Any]:
         }
         out["modes"] = modes_of(sc)
     if run.design is not None:
-        from structctl_ros.commands.design import design_summary
+        from structctl_ros.core.control.summary import design_summary
 
         out["design"] = design_summary(run.design, run.sources.get("design", ""),
                                        classical=_margins(run) if sc is not None else None)

@@ -2,12 +2,11 @@
 
 The recorded ``sensors`` stream (``y_k``, JointState position) and the recorded
 ``applied`` forces (``u_{k-1}``, JointState effort, paired by stamp exactly as the
-live estimator pairs them) are fed, sample by sample in stamp order, through the core
-runtime of a NEW design (``control.runtime.build_estimator`` / ``build_law``, the same
-objects the live nodes run)::
+live estimator pairs them) are fed, sample by sample in stamp order, through the
+:class:`~structctl_ros.core.sim.controller_runtime.ControllerRuntime` of a NEW design (the
+per-sample step the live nodes and the offline closed loop run)::
 
-    xhat_k = estimator.update(t_k, y_k, u_{k-1})
-    u_k    = saturation(law.update(t_k, xhat_k or y_k))
+    u_k = runtime.step(t_k, y_k, u_{k-1})     # xhat_k, then saturation(law(xhat_k or y_k))
 
 and ``u_k`` is compared with the recorded ``command`` of the same stamp.
 
@@ -226,7 +225,7 @@ def rerun(bag_dir, design, *, law: str | None = None,
     ----------
     bag_dir : str or Path
         Bag directory (or ``.mcap`` file) with ``sensors``, ``applied`` and ``command``.
-    design : control Design (``control.design.load_design``)
+    design : control Design (``control.artifact.load_design``)
     law : str, optional
         Law of ``design`` (its default when None).
     topics : RerunTopics or mapping role -> name
@@ -246,21 +245,20 @@ def rerun(bag_dir, design, *, law: str | None = None,
     ConfigError
         The design's sample time differs from the bag's sample spacing.
     """
-    from structctl_ros.core.control.runtime import Saturation, build_estimator, build_law
+    from structctl_ros.core.sim.controller_runtime import ControllerRuntime
 
     if not isinstance(topics, RerunTopics):
         topics = RerunTopics(**dict(topics))
-    control_law = build_law(design, law)
-    estimator = build_estimator(design)
+    runtime = ControllerRuntime.from_design(design, law=law, saturation_n=saturation_n)
+    control_law, estimator = runtime.law, runtime.estimator
     needs_estimate = control_law.signal == "state"
     if needs_estimate and estimator is None:
         raise ConfigError("law", f"law {control_law.name!r} needs the state estimate, but the "
                           "design has no estimator (estimator_kind 'none')", source="rerun")
-    m = control_law.n_inputs
+    m = runtime.n_inputs
     p = estimator.n_outputs if needs_estimate else control_law.n_signal
     names_u = tuple(design.input_names) or tuple(f"u{i + 1}" for i in range(m))
     names_y = tuple(design.output_names)
-    sat = None if saturation_n is None else Saturation(saturation_n, n_inputs=m)
 
     reader = BagReader(bag_dir)
     available = reader.topics()
@@ -278,8 +276,7 @@ def rerun(bag_dir, design, *, law: str | None = None,
 
     stamps_y = np.array(sorted(y_by), dtype=np.int64)
     _check_rate(stamps_y, float(design.dt_s))
-    if estimator is not None:
-        estimator.reset()
+    runtime.reset()
     answered: list[int] = []
     rows: list[np.ndarray] = []
     skipped = 0
@@ -287,20 +284,11 @@ def rerun(bag_dir, design, *, law: str | None = None,
     for stamp in stamps_y:
         t = int(stamp) / NS_PER_S
         y = y_by[int(stamp)]
-        if needs_estimate:
-            if use_applied:
-                u_prev = u_by.get(int(stamp))
-                if u_prev is None:
-                    skipped += 1
-                    continue
-            else:
-                u_prev = last_cmd
-            signal = estimator.update(t, y, u_prev)
-        else:
-            signal = y
-        u = np.array(control_law.update(t, signal))
-        if sat is not None:
-            sat.apply(u)
+        u_prev = u_by.get(int(stamp)) if use_applied else last_cmd
+        if u_prev is None:
+            skipped += 1
+            continue
+        u = runtime.step(t, y, u_prev).copy()
         answered.append(int(stamp))
         rows.append(u)
         if int(stamp) in cmd_by:
@@ -331,7 +319,7 @@ def rerun(bag_dir, design, *, law: str | None = None,
         actuator_names=names_u, law=control_law.name,
         actuators=_compare(names_u, u_new, u_rec, matched), unmatched=unmatched,
         topics={"sensors": t_sensors, "applied": t_applied, "command": t_command},
-        physical_saturation=sat is not None)
+        physical_saturation=runtime.saturation is not None)
 
 
 # --------------------------------------------------------------------------------------
@@ -353,7 +341,7 @@ def write_csv(result: RerunResult, path) -> Path:
 
 def write_plot(result: RerunResult, path) -> Path:
     """Recorded vs new command time histories, one panel per actuator."""
-    from structctl_ros.plots import _pyplot, _save
+    from structctl_ros.core.plots import _pyplot, _save
 
     plt = _pyplot()
     m = len(result.actuator_names)
@@ -412,12 +400,12 @@ def _default_output(bag) -> Path:
 
 def run(args) -> int:
     """``structctl bag rerun``; errors propagate to ``commands.bag.run`` (exit 2)."""
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control.artifact import load_design
 
     design = load_design(args.design)
     saturation = None
     if getattr(args, "config", None):
-        from structctl_ros.core.config import load_scenario
+        from structctl_ros.core.scenario import load_scenario
 
         saturation = load_scenario(args.config).saturation_n
     topics = RerunTopics(sensors=args.sensors_topic, applied=args.applied_topic,

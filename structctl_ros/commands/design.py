@@ -1,9 +1,9 @@
 """``structctl design CONFIG -o DESIGN [--json] [--plots DIR] [--allow-unstable]``.
 
 Designs the scenario's ``controller`` / ``estimator`` sections
-(:func:`structctl_ros.core.closed_loop.design_for`), writes the design artifact (JSON,
-with the configuration's sha256) and prints a summary: method, controlled modes, gain
-norms, the closed-loop poles of the FULL verification model with frequency and damping
+(:func:`structctl_ros.core.control.from_scenario.design_for_scenario`), writes the design
+artifact (JSON, with the configuration's sha256) and prints a summary: method, controlled
+modes, gain norms, the closed-loop poles of the FULL verification model with frequency and damping
 ratio, Riccati residuals, the least-stable pole, the stability verdict and the classical
 margins of the loop broken at the plant input. ``--plots DIR`` writes ``bode.png``,
 ``nyquist.png``, ``root_locus.png`` and ``poles.png``.
@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["add_parser", "run", "design_summary", "EXIT_UNSTABLE"]
+from ..core.control.summary import design_summary
+
+__all__ = ["add_parser", "run", "EXIT_UNSTABLE"]
 
 EXIT_UNSTABLE = 3
 
@@ -38,46 +40,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def _num(x: float):
-    return float(x) if math.isfinite(x) else None
-
-
-def _poles(poles: np.ndarray) -> list[dict]:
-    from ..core.control.results import pole_frequency_damping
-
-    poles = np.asarray(poles, dtype=complex)
-    order = np.lexsort((poles.imag, np.abs(poles)))
-    wn, zeta = pole_frequency_damping(poles)
-    return [{"real": float(poles[i].real), "imag": float(poles[i].imag),
-             "frequency_rad_s": float(wn[i]), "frequency_hz": float(wn[i] / (2 * math.pi)),
-             "damping_ratio": _num(float(zeta[i]))} for i in order]
-
-
-def design_summary(design, design_file, *, classical: dict | None = None) -> dict:
-    """JSON-ready summary of ``design`` (the keys documented in the module docstring)."""
-    poles = np.asarray(design.closed_loop_poles, dtype=complex)
-    least = poles[int(np.argmax(poles.real))] if poles.size else complex("nan")
-    return {
-        "method": design.method,
-        "laws": {k: design.law_signals[k] for k in design.gains},
-        "default_law": design.default_law,
-        "estimator": design.estimator_kind,
-        "controlled_modes": [int(i) + 1 for i in design.modes],
-        "gains": {k: np.asarray(g, dtype=float).tolist() for k, g in design.gains.items()},
-        "gain_norms": {k: float(np.linalg.norm(g, 2)) for k, g in design.gains.items()},
-        "closed_loop_poles": _poles(poles),
-        "residuals": {k: float(v) for k, v in design.residuals.items()},
-        "spillover": {k: float(v) for k, v in design.spillover.items()},
-        "verdict": design.stability,
-        "least_stable_real": float(least.real),
-        "least_stable_pole": {"real": float(least.real), "imag": float(abs(least.imag))},
-        "verification": (design.metadata or {}).get("verification", ""),
-        "classical": classical,
-        "config_sha256": design.config_sha256,
-        "design_file": str(design_file),
-    }
-
-
 def _classical(design, plant) -> tuple[dict | None, object | None]:
     """Classical margins of the default law's loop (None when it cannot be formed)."""
     from ..core.control import classical as cl
@@ -91,7 +53,7 @@ def _classical(design, plant) -> tuple[dict | None, object | None]:
 
 
 def format_summary(s: dict) -> str:
-    """Human-readable text of :func:`design_summary`."""
+    """Human-readable text of :func:`~structctl_ros.core.control.summary.design_summary`."""
     lines = [f"design: {s['method']} (laws: {', '.join(s['laws'])}; estimator: {s['estimator']})",
              f"controlled modes (1-based): {s['controlled_modes']}",
              "gain norms (2-norm): " + ", ".join(f"{k} {v:.4g}" for k, v in s["gain_norms"].items()),
@@ -132,9 +94,9 @@ def _json_safe(value):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..core.closed_loop import design_for
-    from ..core.config import load_scenario
-    from ..core.control.design import save_design
+    from ..core.scenario import load_scenario
+    from ..core.control.artifact import save_design
+    from ..core.control.from_scenario import design_for_scenario
     from ..core.errors import ConfigError
     from ..core.scenario import design_arguments
 
@@ -143,13 +105,13 @@ def run(args: argparse.Namespace) -> int:
     if not out.parent.exists():
         raise ConfigError("--output", f"directory {str(out.parent)!r} does not exist", source="argument")
     overrides = {"allow_unstable": True} if args.allow_unstable else {}
-    design = design_for(scenario, **overrides)
+    design = design_for_scenario(scenario, **overrides)
     save_design(design, out)
     plant, _ = design_arguments(scenario)
     classical, loop = _classical(design, plant)
     summary = design_summary(design, out, classical=classical)
     if args.plots:
-        from .. import plots
+        from ..core import plots
 
         if loop is not None:
             plots.plot_design(loop, design, plant, args.plots)

@@ -85,9 +85,9 @@ def _bare_model(path) -> bool:
     """True if ``path`` is a Lagrangian model file (no ``structure`` section)."""
     from pathlib import Path
 
-    from ..core.config import _read_yaml
+    from ..core.config import read_yaml
 
-    raw = _read_yaml(Path(path), "<file>")
+    raw = read_yaml(Path(path), "<file>")
     return isinstance(raw, dict) and "structure" not in raw and (raw.get("type") == "lagrangian" or "kinetic" in raw)
 
 
@@ -142,7 +142,7 @@ def _table(summary: dict) -> str:
 
 def run(args) -> int:
     """Run ``structctl model``; ConfigError/StructCtlError propagate to the dispatcher (exit 2)."""
-    from ..core.config import load_scenario
+    from ..core.scenario import load_scenario
 
     latex = bool(getattr(args, "latex", False))
     if _bare_model(args.config):

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from structctl_ros.core.errors import ConfigError, SimulationError
+from structctl_ros.suite.graph import refuse_if_taken
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 NODES = ("estimator", "controller", "plant_sim")
@@ -92,7 +93,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from structctl_ros.core.config import load_scenario
+    from structctl_ros.core.scenario import load_scenario
 
     scenario = load_scenario(args.config)
     run_dir = Path(args.run_dir) if args.run_dir else Path(tempfile.mkdtemp(prefix="structctl_run_"))
@@ -117,14 +118,18 @@ def run(args: argparse.Namespace) -> int:
     supervisor = supervisor_params(scenario.dt_s, stale_after_periods=args.stale_after_periods,
                                    displacement_limit_m=args.displacement_limit,
                                    force_limit_n=args.force_limit) if supervised else None
+    env = node_environment(args.domain_id)
+    # one suite per domain: another suite's same-named nodes would be managed by both supervisors
+    refuse_if_taken(int(env["ROS_DOMAIN_ID"]), process_order(nodes, bag=bool(args.bag), supervised=supervised,
+                                                            composed=False))
     params_file = write_params(run_dir / "params.yaml", config=Path(args.config).resolve(),
                                design=design_path.resolve(), run_dir=run_dir.resolve(), law=law,
                                lockstep=args.lockstep, duration_s=n_steps * scenario.dt_s,
                                nodes=nodes, bag_dir=args.bag, supervisor=supervisor,
                                extra=realtime_params(nodes, args.realtime_priority))
-    env = node_environment(args.domain_id)
     timeout = args.timeout or _default_timeout(n_steps, scenario.dt_s, args.lockstep)
     procs = {}
+    previous = {sig: signal.signal(sig, _abort) for sig in ABORT_SIGNALS}
     try:
         for proc_name in process_order(nodes, bag=bool(args.bag), supervised=supervised,
                                        composed=args.composed):
@@ -140,13 +145,21 @@ def run(args: argparse.Namespace) -> int:
             expected = published_counts(run_dir, topics)
             outcome["bag_expected"] = expected
             outcome["bag_counts"] = drain_recorder(env, expected, timeout_s=30.0)
+    except (KeyboardInterrupt, RunAborted) as exc:
+        name = exc.signal_name if isinstance(exc, RunAborted) else "SIGINT"
+        outcome = {"done": False, "aborted": name, "reason": f"aborted by {name}"}
     finally:
+        for sig in (signal.SIGINT, *ABORT_SIGNALS):   # nothing interrupts stopping what we started
+            signal.signal(sig, signal.SIG_IGN)
         exit_codes = stop_processes(procs)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     if COMPOSED in exit_codes:   # one process, two nodes: its exit code is theirs
         exit_codes.update({n: exit_codes[COMPOSED] for n in COMPOSED_NODES})
     summary = summarize(scenario, design, law, run_dir, nodes, n_steps, outcome, exit_codes,
                         lockstep=args.lockstep, domain_id=env["ROS_DOMAIN_ID"], supervised=supervised)
-    if args.plot and summary.get("trace"):
+    if args.plot and summary.get("trace") and not summary.get("aborted"):
         write_plot(args.plot, scenario, run_dir, n_steps)
         summary["plot"] = str(args.plot)
     summary.pop("trace", None)
@@ -154,31 +167,50 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary["healthy"] else 1
 
 
+class RunAborted(Exception):
+    """``structctl run`` received SIGTERM or SIGHUP: stop every process, report what ran."""
+
+    def __init__(self, signal_name: str) -> None:
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
+ABORT_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+def _abort(signum, frame) -> None:
+    raise RunAborted(signal.Signals(signum).name)
+
+
+def trace_complete(run_dir: Path) -> bool:
+    """The plant wrote the trace of its whole run (an aborted plant writes a partial one)."""
+    path = Path(run_dir) / "trace.npz"
+    try:
+        with np.load(path) as data:
+            return bool(data["complete"]) if "complete" in data.files else True
+    except (OSError, ValueError, EOFError, KeyError):
+        return False   # absent, or being replaced right now
+
+
 # --------------------------------------------------------------------------------------
 # design
 # --------------------------------------------------------------------------------------
 def _design(scenario, design_arg: str | None, run_dir: Path):
-    from structctl_ros.core.control.design import load_design, save_design
+    """``(design, its file)``: ``--design`` checked against the scenario (before any
+    process starts), else designed from the scenario and saved into the run dir."""
+    # here, not at the top: importing the design code costs ~1 s that `structctl --help` need not pay
+    from structctl_ros.core.control.artifact import check_compatible, load_design, save_design
+    from structctl_ros.core.control.from_scenario import design_for_scenario
 
     if design_arg:
-        return load_design(design_arg), Path(design_arg)
+        design = load_design(design_arg)
+        check_compatible(design, scenario, report_as="--design", source="argument",
+                         label=f"design '{design_arg}'")
+        return design, Path(design_arg)
     design = design_for_scenario(scenario)
     path = run_dir / "design.json"
     save_design(design, path)
     return design, path
-
-
-def design_for_scenario(scenario):
-    """Design from the scenario's ``controller`` / ``estimator`` sections.
-
-    ``core.scenario.design_arguments`` maps the config onto
-    ``control.design.design_from_model``; no numerics here.
-    """
-    from structctl_ros.core.control.design import design_from_model
-    from structctl_ros.core.scenario import design_arguments
-
-    plant, kwargs = design_arguments(scenario)
-    return design_from_model(plant, **kwargs)
 
 
 def _n_steps(scenario, duration_s: float) -> int:
@@ -239,8 +271,13 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
     params = {
         "plant_sim": {"ros__parameters": common | {"duration_s": float(duration_s), "wait_for": waiting,
                                                     "publish_truth": bool(bag_dir),
-                                                    "min_output_subscribers": applied_readers}},
-        "controller": {"ros__parameters": common | {"law": law, "min_output_subscribers": readers}},
+                                                    "min_output_subscribers": applied_readers,
+                                                    # no supervisor, nobody to grant authority
+                                                    "command_authority": "supervisor" if supervisor is not None
+                                                    else "any"}},
+        "controller": {"ros__parameters": common | {"law": law, "min_output_subscribers": readers,
+                                                     "command_authority": "supervisor" if supervisor is not None
+                                                     else "any"}},
         "estimator": {"ros__parameters": common | {"min_output_subscribers": readers}},
     }
     if supervisor is not None:
@@ -371,11 +408,11 @@ def wait_for_done(procs: dict[str, subprocess.Popen], run_dir: Path, timeout_s: 
     deadline = time.monotonic() + timeout_s
     trace = run_dir / "trace.npz"
     while time.monotonic() < deadline:
-        if trace.exists():
+        if trace.exists() and trace_complete(run_dir):
             return {"done": True, "reason": "plant done"}
         for name, proc in procs.items():
             if proc.poll() is not None:
-                if trace.exists():
+                if trace.exists() and trace_complete(run_dir):
                     return {"done": True, "reason": "plant done"}
                 return {"done": False, "reason": f"node {name} exited early with code {proc.returncode} "
                                                  f"(see {run_dir / (name + '.log')})"}
@@ -421,11 +458,12 @@ def published_counts(run_dir: Path, topics: dict[str, str]) -> dict[str, int]:
 
 
 def drain_recorder(env: dict[str, str], expected: dict[str, int], *, timeout_s: float) -> dict | None:
-    """Wait until the recorder's ``~/stats`` (latched) report at least ``expected``
-    messages per topic. Returns the last reported counts (None if it never reported)."""
+    """Wait until the recorder's ``/diagnostics`` status (per-topic counts, published every
+    ``diagnostics_period_s``) reports at least ``expected`` messages per topic. Returns the
+    last reported counts (None if it never reported)."""
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
-    from std_msgs.msg import String
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", env["ROS_AUTOMATIC_DISCOVERY_RANGE"])
     ctx = Context()
@@ -433,10 +471,15 @@ def drain_recorder(env: dict[str, str], expected: dict[str, int], *, timeout_s: 
     seen: list[dict] = []
     try:
         node = rclpy.create_node("structctl_run_drain", context=ctx)
-        from structctl_ros.nodes.common import latched_qos
+        from structctl_ros.nodes.common import DIAGNOSTICS_TOPIC, diagnostics_qos
+        from structctl_ros.nodes.recorder import recorded_counts
 
-        node.create_subscription(String, f"/{RECORDER}/stats", lambda m: seen.append(
-            json.loads(m.data).get("topics", {})), latched_qos())
+        def on_diagnostics(msg: DiagnosticArray) -> None:
+            seen.extend(recorded_counts({kv.key: kv.value for kv in st.values})
+                        for st in msg.status if st.name == f"/{RECORDER}")
+
+        node.create_subscription(DiagnosticArray, f"/{DIAGNOSTICS_TOPIC}", on_diagnostics,
+                                 diagnostics_qos())
         from rclpy.executors import SingleThreadedExecutor
 
         executor = SingleThreadedExecutor(context=ctx)
@@ -524,7 +567,7 @@ def _finite(value) -> float | None:
 def summarize(scenario, design, law: str, run_dir: Path, nodes: list[str], n_steps: int, outcome: dict,
               exit_codes: dict, *, lockstep: bool, domain_id: str, supervised: bool = False) -> dict:
     """The run summary (plain JSON-able dict); ``healthy`` decides the exit code."""
-    from structctl_ros.core.closed_loop import physical_displacement, simulate_closed_loop
+    from structctl_ros.core.sim.closed_loop import physical_displacement, simulate_closed_loop
 
     problems: list[str] = []
     if not outcome["done"]:
@@ -544,10 +587,13 @@ def summarize(scenario, design, law: str, run_dir: Path, nodes: list[str], n_ste
         "nodes": nodes,
     }
     plant = (stats.get("plant_sim") or {}).get("stats", {})
-    if outcome["done"]:
-        trace = load_trace(run_dir)
+    if outcome.get("aborted"):
+        summary["aborted"] = outcome["aborted"]
+    if outcome["done"] or (outcome.get("aborted") and (run_dir / "trace.npz").exists()):
+        trace = load_trace(run_dir)   # aborted: the samples that ran
         summary["trace"] = True
-        unc = simulate_closed_loop(scenario, None, n_steps=n_steps)
+        summary["samples_run"] = int(trace["u"].shape[0])
+        unc = simulate_closed_loop(scenario, None, n_steps=max(1, int(trace["u"].shape[0])))
         disp = physical_displacement(scenario, trace["x"][:-1])
         peak, rms = np.max(np.abs(disp), axis=0), np.sqrt(np.mean(disp ** 2, axis=0))
         names = list(scenario.structure.dof_names)
@@ -577,7 +623,7 @@ def summarize(scenario, design, law: str, run_dir: Path, nodes: list[str], n_ste
         if s:
             summary["timing"][f"{node}_compute_s_p99"] = _finite(s.get("compute_s_p99"))
     safety = {k: plant.get(k) for k in ("command_timeouts", "lockstep_timeouts", "late_commands",
-                                        "clipped_commands")}
+                                        "clipped_commands", "foreign_commands", "authority_zero_samples")}
     for node in ("controller", "estimator"):
         s = (stats.get(node) or {}).get("stats", {})
         safety[f"{node}_update_failures"] = s.get("update_failures")
@@ -590,6 +636,12 @@ def summarize(scenario, design, law: str, run_dir: Path, nodes: list[str], n_ste
                 "estimator_update_failures"):
         if safety.get(key):
             problems.append(f"{key}: {safety[key]} (safe mode)")
+    if safety.get("authority_zero_samples"):
+        problems.append(f"authority_zero_samples: {safety['authority_zero_samples']} (zero force: safe mode "
+                        "or the supervisor's heartbeat lost)")
+    if safety.get("foreign_commands"):
+        problems.append(f"foreign_commands: {safety['foreign_commands']} dropped, from "
+                        f"{plant.get('foreign_command_sources', '?')}")
     if outcome["done"] and plant.get("samples") != n_steps:
         problems.append(f"plant ran {plant.get('samples')} of {n_steps} samples")
     if "bag_expected" in outcome:
@@ -686,8 +738,8 @@ def _pct(value) -> str:
 
 def write_plot(path: str, scenario, run_dir: Path, n_steps: int) -> None:
     """Top-DOF displacement (uncontrolled vs live) and actuator forces (:func:`plots.plot_response`)."""
-    from structctl_ros.core.closed_loop import physical_displacement, simulate_closed_loop
-    from structctl_ros.plots import plot_response
+    from structctl_ros.core.sim.closed_loop import physical_displacement, simulate_closed_loop
+    from structctl_ros.core.plots import plot_response
 
     trace = load_trace(run_dir)
     unc = simulate_closed_loop(scenario, None, n_steps=n_steps)

@@ -38,7 +38,7 @@ def _ok(row: dict) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from structctl_ros.faults import Drill, drill_kill_restart, drill_nan_flood, drill_stall
+    from structctl_ros.suite.drills import Drill, drill_kill_restart, drill_nan_flood, drill_stall
 
     if not (0.005 <= args.wall_period <= 1.0):
         raise ConfigError("--wall-period", f"expected 0.005..1 s, got {args.wall_period}", source="argument")

@@ -2,14 +2,14 @@
 
 A node that was killed (SIGKILL, a crash, the fault drills of ``structctl selftest``)
 leaves its shared-memory segment and ports in ``/dev/shm``, in RAM. Files whose owner is
-alive are never touched (:func:`structctl_ros.dds_shm.remove_zombie_shm`).
+alive are never touched (:func:`structctl_ros.nodes.dds_shm.remove_zombie_shm`).
 """
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from ..dds_shm import SHM_DIR, remove_zombie_shm
+from ..nodes.dds_shm import SHM_DIR, remove_zombie_shm
 
 __all__ = ["add_parser", "run"]
 

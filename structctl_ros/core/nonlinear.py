@@ -1,7 +1,7 @@
 """Fixed-step integration of nonlinear equations of motion at a plant rate.
 
 The integrators advance ``x' = f(x, u, w)`` over one sample ``dt`` with ``u`` and ``w`` held
-(zero-order hold, the sampling convention of :mod:`structctl_ros.core.simulate`):
+(zero-order hold, the sampling convention of :mod:`structctl_ros.core.sim.plants`):
 
 * ``"rk4"``: classic 4th-order Runge-Kutta, explicit. Accurate and cheap for non-stiff
   models; stable only while ``|lambda| dt`` stays inside its stability region
@@ -25,7 +25,7 @@ import numpy as np
 
 from .errors import ConfigError, SimulationError
 from .lagrange import EquationsOfMotion, NumericDynamics
-from .simulate import PlantStepper
+from .sim.plants import PlantStepper
 
 __all__ = ["METHODS", "rk4_step", "implicit_midpoint_step", "trapezoidal_step",
            "finite_difference_jacobian", "choose_method", "NonlinearPlant", "simulate_nonlinear"]
@@ -151,7 +151,7 @@ def _select_outputs(dyn: NumericDynamics, outputs) -> tuple[tuple[str, ...], Cal
 
 
 class NonlinearPlant(PlantStepper):
-    """Sampled nonlinear plant with the interface of :class:`~structctl_ros.core.simulate.DiscretePlant`.
+    """Sampled nonlinear plant with the interface of :class:`~structctl_ros.core.sim.plants.DiscretePlant`.
 
     Parameters
     ----------

@@ -46,12 +46,14 @@ import numpy as np
 from .errors import ConfigError
 
 __all__ = ["Fault", "SignalCheck", "WatchdogConfig", "Watchdog", "LateCheckGuard", "SupervisorStateMachine",
-           "Decision", "STATES", "RECOVERABLE_KINDS", "FAULT_KINDS", "next_transition",
+           "Decision", "STATES", "RECOVERABLE_KINDS", "FAULT_KINDS", "ADVISORY_KINDS", "next_transition",
            "next_step", "describe_poles", "recorder_target"]
 
 STATES = ("idle", "configuring", "armed", "running", "safe_mode", "disarmed")
 FAULT_KINDS = ("stale", "displacement_limit", "force_limit", "non_finite", "node_silent",
-               "node_state", "node_error", "transition_failed")
+               "node_state", "node_error", "transition_failed", "foreign_command", "foreign_publisher")
+#: reported faults that never cause safe mode: the plant drops commands without authority
+ADVISORY_KINDS = frozenset({"foreign_command", "foreign_publisher"})
 RECOVERABLE_KINDS = frozenset({"stale", "node_silent", "node_state"})
 LIFECYCLE_LABELS = ("unconfigured", "inactive", "active", "finalized", "absent", "unresponsive")
 SAFE_MODE_ACTIONS = ("zero", "output_feedback")

@@ -533,7 +533,7 @@ def check_rate(rate_hz: float, dt_s: float) -> float:
 
 def load_scenario_param(config_file: str):
     """Scenario of parameter ``config_file`` (ConfigError if missing or invalid)."""
-    from structctl_ros.core.config import load_scenario
+    from structctl_ros.core.scenario import load_scenario
 
     return load_scenario(require_file("config_file", config_file, "a scenario YAML"))
 
@@ -544,21 +544,14 @@ def load_design_param(design_file: str, scenario):
     Raises
     ------
     ConfigError
-        Missing file, a design made for another config (``config_sha256`` differs) or
-        another sample time.
+        Missing file, or a design that does not fit ``scenario``
+        (``core.control.artifact.check_compatible``: config hash, sample time, channels).
     """
-    from structctl_ros.core.control.design import load_design
+    from structctl_ros.core.control.artifact import check_compatible, load_design
 
     design = load_design(require_file("design_file", design_file, "a design artifact JSON"))
-    want = getattr(design, "config_sha256", None)
-    if want and want != scenario.config_sha256:
-        raise ConfigError("design_file", f"design '{design_file}' was made for config sha256 "
-                          f"{want[:12]}..., but config_file has sha256 {scenario.config_sha256[:12]}... "
-                          "(re-run `structctl design` for this config)", source="parameter")
-    dt = float(getattr(design, "dt_s", scenario.dt_s))
-    if abs(dt - scenario.dt_s) > 1e-12 * scenario.dt_s:
-        raise ConfigError("design_file", f"design sample time {dt:g} s differs from the config's "
-                          f"{scenario.dt_s:g} s", source="parameter")
+    check_compatible(design, scenario, report_as="design_file", source="parameter",
+                     label=f"design '{design_file}'")
     return design
 
 
@@ -630,6 +623,7 @@ class HotLoop:
                            use_global_arguments=False)
         self._guard = self.helper.create_guard_condition(lambda: None)
         self._subs: list[tuple[Any, Callable[[Any], None]]] = []
+        self._with_info: set[int] = set()
         self._thread: Any = None
         self._running = False
         self.spin_margin_ns = int(spin_margin_ns)
@@ -643,10 +637,15 @@ class HotLoop:
         self.callback_errors = 0
 
     # ---- entities ------------------------------------------------------------------
-    def subscribe(self, msg_type, topic: str, callback, qos, *, raw: bool = False):
-        """Subscribe on the helper to ``topic`` as the node resolves it (namespace, remaps)."""
+    def subscribe(self, msg_type, topic: str, callback, qos, *, raw: bool = False, with_info: bool = False):
+        """Subscribe on the helper to ``topic`` as the node resolves it (namespace, remaps).
+
+        ``with_info``: ``callback(msg, info)`` with the message info (``info['publisher_gid']``:
+        who wrote it), else ``callback(msg)``."""
         resolved = self.node.resolve_topic_name(topic)
         sub = self.helper.create_subscription(msg_type, resolved, callback, qos, raw=raw)
+        if with_info:
+            self._with_info.add(id(sub))
         self._subs.append((sub, callback))
         return sub
 
@@ -655,6 +654,7 @@ class HotLoop:
 
     def unsubscribe(self, sub) -> None:
         self._subs = [(s, cb) for s, cb in self._subs if s is not sub]
+        self._with_info.discard(id(sub))
         self.helper.destroy_subscription(sub)
 
     # ---- periodic tick -------------------------------------------------------------
@@ -780,7 +780,10 @@ class HotLoop:
         if taken is None:
             return False
         with self.lock:
-            self._call(callback, taken[0])
+            if id(sub) in self._with_info:
+                self._call(callback, taken[0], taken[1])
+            else:
+                self._call(callback, taken[0])
         return True
 
     def _call(self, fn, *args) -> None:
@@ -844,13 +847,16 @@ class StructNode(LifecycleNode):
         self._entities.append(pub)
         return pub
 
-    def make_subscription(self, msg_type, topic: str, callback, qos=None, *, hot: bool = False):
+    def make_subscription(self, msg_type, topic: str, callback, qos=None, *, hot: bool = False,
+                          with_info: bool = False):
         """A subscription destroyed on cleanup; ``hot=True``: served by :attr:`hot_loop`
-        (the per-sample data path), else by the executor (latched, slow topics)."""
+        (the per-sample data path; ``with_info``: ``callback(msg, info)``), else by the
+        executor (latched, slow topics)."""
         qos = qos if qos is not None else self.data_qos()
         if hot:
             # JointState data arrives serialized (bytes; ChannelDecoder reads them in place)
-            sub = self.hot_loop.subscribe(msg_type, topic, callback, qos, raw=msg_type is JointState)
+            sub = self.hot_loop.subscribe(msg_type, topic, callback, qos, raw=msg_type is JointState,
+                                          with_info=with_info)
         else:
             sub = self.create_subscription(msg_type, topic, callback, qos)
         self._entities.append(sub)
@@ -1021,6 +1027,9 @@ class StructNode(LifecycleNode):
     def stats(self) -> dict[str, Any]:
         return {}
 
+    def on_process_exit(self) -> None:
+        """Called once when the process stops (signal or shutdown), before the final stats."""
+
     def health(self) -> tuple[int, str]:
         """(level 0 OK / 1 WARN / 2 ERROR, message)."""
         return 0, "ok"
@@ -1183,6 +1192,7 @@ def main(node_cls: type | Sequence[type], argv: Sequence[str] | None = None, *,
         for node in nodes:
             node.active = False
             node.hot_loop.stop()
+            node.on_process_exit()
             node.write_final_stats()
             try:
                 node.destroy_node()

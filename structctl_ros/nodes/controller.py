@@ -1,12 +1,12 @@
-"""``controller``: the design's control laws (``control.runtime.build_law``) as a node.
+"""``controller``: the command half of the design's ``core.sim.ControllerRuntime`` as a node.
 
 Every law of the design is built at configure time. Parameter ``law`` selects one; it
 can be changed at run time (``ros2 param set /controller law imsc``). A switch is
 applied at a sample boundary: on the first message of a sample newer than the last one
 answered. State-feedback laws read ``estimate``; direct output feedback reads
 ``sensors`` (so it runs without the estimator). The command ``u_k =
-saturation(law.update(t_k, signal_k))`` (the same composition as
-``core.closed_loop.runtime_for``) is published on ``command`` (JointState effort, stamp
+saturation(law.update(t_k, signal_k))`` (``ControllerRuntime.command``, the same
+step as the offline ``core.sim.closed_loop``) is published on ``command`` (JointState effort, stamp
 of the answered measurement) and mirrored on ``command_array_topic`` (Float64MultiArray;
 empty = off). A failed update (exception or non-finite command) publishes a zero
 command, is counted (``update_failures``) and reported in diagnostics. Input stamps are
@@ -28,12 +28,13 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 
 from structctl_ros.core.errors import ConfigError
 
+from .authority import AUTHORITY_POLICIES, AUTHORITY_TOPIC, AuthorityGate
 from .common import (NS_PER_S, STAMP_PARAMETERS, ChannelDecoder, JointStateEncoder, LoopTiming, ParamSpec, StructNode,
-                     check_rate, load_design_param, load_scenario_param, main as node_main)
+                     check_rate, latched_qos, load_design_param, load_scenario_param, main as node_main)
 
 
 class ControllerNode(StructNode):
@@ -46,6 +47,9 @@ class ControllerNode(StructNode):
         ParamSpec("law", "", "control law of the design (lqr, imsc, output_feedback, pole_placement); "
                              "empty = the design's default; settable at run time"),
         ParamSpec("command_array_topic", "", "std_msgs/Float64MultiArray mirror of the command (empty = off)"),
+        ParamSpec("command_authority", "supervisor", "supervisor: deactivate when the supervisor's authority "
+                  "heartbeat is lost after arming this controller; any: no supervisor"),
+        ParamSpec("authority_topic", AUTHORITY_TOPIC, "latched std_msgs/String: the supervisor's command authority"),
         *STAMP_PARAMETERS,
     )
 
@@ -56,29 +60,31 @@ class ControllerNode(StructNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
-        self.laws: dict = {}
+        self.runtime = None   # ControllerRuntime (laws + saturation), set at configure
         self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    @property
+    def law(self):
+        """The active runtime law (``name``, ``signal``, ``update(t_s, signal)``)."""
+        return self.runtime.law
 
     # ---- configuration -------------------------------------------------------------
     def configure_node(self) -> None:
-        from structctl_ros.core.control.runtime import Saturation, build_law
+        from structctl_ros.core.sim.controller_runtime import ControllerRuntime
 
         sc = load_scenario_param(str(self.p("config_file")))
         design = load_design_param(str(self.p("design_file")), sc)
         check_rate(float(self.p("rate_hz")), sc.dt_s)
-        laws = {name: build_law(design, name) for name in design.gains}
-        name = str(self.p("law")) or design.default_law
-        if name not in laws:
-            raise ConfigError("law", f"unknown law {name!r}; the design offers {sorted(laws)}",
-                              source="parameter")
-        if str(self.p("law")) != name:
+        try:
+            runtime = ControllerRuntime.from_design(design, law=str(self.p("law")) or None,
+                                                    saturation_n=sc.saturation_n, with_estimator=False)
+        except ConfigError as exc:
+            raise ConfigError(exc.field, exc.problem, source="parameter") from None
+        if str(self.p("law")) != runtime.law.name:
             # ``law`` always names the law that runs (``ros2 param get`` shows it, not '')
-            self.laws = {}   # the switch callback ignores this write
-            self.set_parameters([Parameter("law", Parameter.Type.STRING, name)])
-        self.laws = laws
-        self.law = laws[name]
-        self.pending = None
-        self.saturation = Saturation(sc.saturation_n, n_inputs=len(sc.actuators))
+            self.runtime = None   # the switch callback ignores this write
+            self.set_parameters([Parameter("law", Parameter.Type.STRING, runtime.law.name)])
+        self.runtime = runtime
         names_u = [a.name for a in sc.actuators]
         names_y = [s.name for s in sc.sensors]
         state_names = list(design.state_names) or [f"x{i}" for i in range(design.n_design_states)]
@@ -101,8 +107,15 @@ class ControllerNode(StructNode):
         # sensors only if some law reads them (saves one message per sample otherwise)
         self.sub_y = (self.make_subscription(JointState, str(self.p("sensors_topic")),
                                              lambda msg: self._on_signal(msg, "output"), hot=True)
-                      if "output" in {law.signal for law in laws.values()} else None)
+                      if "output" in {law.signal for law in self.runtime.laws.values()} else None)
         self.timing = LoopTiming(0.0 if bool(self.p("lockstep")) else sc.dt_s)
+        policy = str(self.p("command_authority"))
+        if policy not in AUTHORITY_POLICIES:
+            raise ConfigError("command_authority", f"expected one of {list(AUTHORITY_POLICIES)}, got {policy!r}",
+                              source="parameter")
+        self.gate = AuthorityGate(policy)
+        if policy == "supervisor":
+            self.make_subscription(String, str(self.p("authority_topic")), self.gate.on_message, latched_qos())
         self._reset()
 
     def _reset(self) -> None:
@@ -115,6 +128,9 @@ class ControllerNode(StructNode):
 
     def activate_node(self) -> None:
         self._reset()
+        self._armed_once = False
+        if self.gate.policy == "supervisor":
+            self.make_timer(0.1, self._check_authority)
 
         def ready() -> bool:
             readers = self.pub.get_subscription_count()
@@ -127,16 +143,28 @@ class ControllerNode(StructNode):
 
         self.announce_ready_when(ready)
 
+    def _check_authority(self) -> None:
+        """A watchdog above the supervisor: armed once, then its heartbeat lost (supervisor
+        dead or cut off) -> deactivate, so that nothing unsupervised commands the actuators."""
+        if not self.active:
+            return
+        gate = self.gate
+        if gate.armed and gate.current.node == self.get_fully_qualified_name():
+            self._armed_once = True
+        elif self._armed_once and not gate.fresh():
+            self.failure_reason = "command authority lost: no supervisor heartbeat"
+            self.get_logger().error(f"{self.failure_reason} for {gate.current.timeout_s:g} s; deactivating")
+            self.trigger_deactivate()
+
     # ---- run-time law switch -------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
         for prm in params:
-            if prm.name != "law" or not self.laws:
+            if prm.name != "law" or self.runtime is None:
                 continue
-            name = str(prm.value) or None
-            if name is not None and name not in self.laws:
-                return SetParametersResult(successful=False,
-                                           reason=f"unknown law {name!r}; the design offers {sorted(self.laws)}")
-            self.pending = name
+            try:
+                self.runtime.request_law(str(prm.value) or None)
+            except ConfigError as exc:
+                return SetParametersResult(successful=False, reason=exc.problem)
         return SetParametersResult(successful=True)
 
     # ---- one sample ----------------------------------------------------------------
@@ -178,29 +206,28 @@ class ControllerNode(StructNode):
     def _on_sample(self, stamp: int, signal: np.ndarray, kind: str) -> None:
         """One accepted input sample (both input paths): law switch at a sample boundary,
         then the command if it is the active law's signal and a sample not yet answered."""
-        if stamp > self.last_answered and self.pending is not None:
-            self._switch(self.pending)
-        if kind != self.law.signal or stamp <= self.last_answered:
+        if stamp > self.last_answered and self.runtime.pending_law is not None:
+            self._switch()
+        if kind != self.runtime.law.signal or stamp <= self.last_answered:
             return
         self.timing.tick(time.monotonic_ns())
         self.last_answered = stamp
         self._command(stamp, signal)
 
-    def _switch(self, name: str) -> None:
-        self.pending = None
-        if name != self.law.name:
-            self.get_logger().info(f"law switch {self.law.name} -> {name}")
-            self.law = self.laws[name]
+    def _switch(self) -> None:
+        old = self.runtime.law.name
+        if self.runtime.switch_pending():
+            self.get_logger().info(f"law switch {old} -> {self.runtime.law.name}")
             self.counts["law_switches"] += 1
 
     def _command(self, stamp: int, signal: np.ndarray) -> None:
-        """ONE core step: u_k = saturation(law.update(t_k, signal_k)); publish it."""
+        """ONE core step: u_k = runtime.command(t_k, signal_k) (law + saturation); publish it."""
         t0 = time.monotonic_ns()
         try:
-            u = self.saturation.apply(np.array(self.law.update(stamp / NS_PER_S, signal)))
+            u = self.runtime.command(stamp / NS_PER_S, signal)
             ok = bool(np.all(np.isfinite(u)))
         except Exception as exc:  # noqa: BLE001 - a failed update must not kill the loop
-            self.get_logger().error(f"law {self.law.name} failed at t={stamp / NS_PER_S:g}: {exc}")
+            self.get_logger().error(f"law {self.runtime.law.name} failed at t={stamp / NS_PER_S:g}: {exc}")
             ok = False
         if not ok:
             self.counts["update_failures"] += 1

@@ -1,8 +1,8 @@
-"""``estimator``: the design's runtime estimator (``control.runtime.build_estimator``) as a node.
+"""``estimator``: the estimate half of the design's ``core.sim.ControllerRuntime`` as a node.
 
 Each ``sensors`` message ``y_k`` is paired with the ``applied`` message of the same stamp
 (``u_{k-1}``, the force held over the interval ending at ``t_k``) in a small bounded
-buffer keyed by stamp; the pair is passed once to ``estimator.update(t_k, y_k, u_{k-1})``
+buffer keyed by stamp; the pair is passed once to ``runtime.estimate(t_k, y_k, u_{k-1})``
 and ``xhat_k`` is published on ``estimate`` with the same stamp. With
 ``applied_topic: ""`` (hardware without force sensing) the last command seen on
 ``command_topic`` is used as ``u_{k-1}`` instead.
@@ -69,18 +69,24 @@ class EstimatorNode(StructNode):
         with self.hot_loop.lock:
             self._local_sinks.append(callback)
 
+    @property
+    def est(self):
+        """The runtime estimator (``update(t_s, y, u_prev)``, ``reset()``, ``n_states``)."""
+        return self.runtime.estimator
+
     def configure_node(self) -> None:
-        from structctl_ros.core.control.runtime import build_estimator
+        from structctl_ros.core.sim.controller_runtime import ControllerRuntime
 
         sc = load_scenario_param(str(self.p("config_file")))
         design = load_design_param(str(self.p("design_file")), sc)
         check_rate(float(self.p("rate_hz")), sc.dt_s)
-        est = build_estimator(design)
-        if est is None:
+        runtime = ControllerRuntime.from_design(design)
+        if runtime.estimator is None:
             raise ConfigError("design_file", f"design '{self.p('design_file')}' has no estimator "
                               "(estimator_kind 'none'); run the controller on sensors "
                               "(direct output feedback) without this node", source="parameter")
-        self.est = est
+        self.runtime = runtime
+        est = runtime.estimator
         self.buffer_max = int(self.p("pair_buffer"))
         if self.buffer_max < 1:
             raise ConfigError("pair_buffer", f"expected >= 1, got {self.buffer_max}", source="parameter")
@@ -108,7 +114,7 @@ class EstimatorNode(StructNode):
         self._reset()
 
     def _reset(self) -> None:
-        self.est.reset()
+        self.runtime.reset()
         self.stamp_ref.reset()
         self.y_decoder.reset()
         self.u_decoder.reset()
@@ -166,17 +172,17 @@ class EstimatorNode(StructNode):
             self._update(stamp, y, u)
 
     def _update(self, stamp: int, y: np.ndarray, u_prev: np.ndarray) -> None:
-        """ONE core step: xhat_k = estimator.update(t_k, y_k, u_{k-1}); local sinks; publish."""
+        """ONE core step: xhat_k = runtime.estimate(t_k, y_k, u_{k-1}); local sinks; publish."""
         t0 = time.monotonic_ns()
         try:
-            xhat = self.est.update(stamp / NS_PER_S, y, u_prev)
+            xhat = self.runtime.estimate(stamp / NS_PER_S, y, u_prev)
             ok = bool(np.all(np.isfinite(xhat)))
         except Exception as exc:  # noqa: BLE001 - a failed update must not kill the loop
             self.get_logger().error(f"estimator update failed at t={stamp / NS_PER_S:g}: {exc}")
             ok = False
         if not ok:
             self.counts["update_failures"] += 1
-            self.est.reset()
+            self.runtime.reset()
             xhat = self.zero_x
         else:
             self.counts["updates"] += 1

@@ -37,6 +37,7 @@ from std_msgs.msg import Bool, String
 
 from structctl_ros.core.errors import ConfigError
 
+from .authority import AUTHORITY_POLICIES, AUTHORITY_TOPIC, AuthorityGate, message_gid, publisher_gids
 from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, LoopTiming, ParamSpec, StructNode,
                      check_rate, clock_qos, latched_qos, load_scenario_param, main as node_main,
                      sample_stamp_ns, set_stamp)
@@ -58,6 +59,10 @@ class PlantSim(StructNode):
         ParamSpec("publish_truth", True, "publish the plant state on truth_topic"),
         ParamSpec("min_output_subscribers", 0, "before sample 0 wait for this many readers of "
                                                "applied_topic and sensors_topic (estimator, recorder)"),
+        ParamSpec("command_authority", "supervisor", "supervisor: apply only commands of the publisher the "
+                  "supervisor armed (nodes/authority.py), zero force without its heartbeat; any: every "
+                  "well-formed command (no supervisor)"),
+        ParamSpec("authority_topic", AUTHORITY_TOPIC, "latched std_msgs/String: the supervisor's command authority"),
     )
 
     # ---- configuration -------------------------------------------------------------
@@ -89,6 +94,11 @@ class PlantSim(StructNode):
             raise ConfigError("realtime_factor", f"expected > 0, got {factor}", source="parameter")
         self.tick_period_s = sc.dt_s / factor
         self.wait_for = {s.strip() for s in str(self.p("wait_for")).split(",") if s.strip()}
+        policy = str(self.p("command_authority"))
+        if policy not in AUTHORITY_POLICIES:
+            raise ConfigError("command_authority", f"expected one of {list(AUTHORITY_POLICIES)}, got {policy!r}",
+                              source="parameter")
+        self.gate = AuthorityGate(policy)
 
         dss = sc.discrete
         # linear models: DiscretePlant; Lagrangian ones: the nonlinear equations (deviation
@@ -108,7 +118,11 @@ class PlantSim(StructNode):
         self.pub_truth = self.make_publisher(JointState, str(self.p("truth_topic")))
         self.pub_clock = self.make_publisher(Clock, "/clock", clock_qos()) if self.lockstep else None
         self.pub_done = self.make_publisher(Bool, str(self.p("done_topic")), latched_qos())
-        self.make_subscription(JointState, str(self.p("command_topic")), self._on_command, hot=True)
+        self.make_subscription(JointState, str(self.p("command_topic")), self._on_command, hot=True,
+                               with_info=True)
+        if policy == "supervisor":
+            self.make_subscription(String, str(self.p("authority_topic")), self.locked(self.gate.on_message),
+                                   latched_qos())
         self.make_subscription(String, str(self.p("ready_topic")), self._on_ready, latched_qos(depth=64))
         self.clock_msg = Clock()
         self.ready_nodes: set[str] = set()
@@ -135,7 +149,10 @@ class PlantSim(StructNode):
         self.x[0] = self.plant.state
         self.timing = LoopTiming(self.tick_period_s if not self.lockstep else 0.0)
         self.counts = {"command_timeouts": 0, "late_commands": 0, "lockstep_timeouts": 0,
-                       "clipped_commands": 0, "unmatched_commands": 0}
+                       "clipped_commands": 0, "unmatched_commands": 0, "foreign_commands": 0,
+                       "unauthorized_commands": 0, "authority_zero_samples": 0}
+        self.foreign: dict[str, int] = {}   # publisher GID -> commands dropped
+        self.foreign_names: dict[str, str] = {}   # publisher GID -> its node
         self.cmd_decoder.reset()
         self._tick_timer = None
 
@@ -158,7 +175,7 @@ class PlantSim(StructNode):
         need = int(self.p("min_output_subscribers"))
         sensors, applied = self.pub_sensors.get_subscription_count(), self.pub_applied.get_subscription_count()
         # every reader of applied (estimator, recorder) must also hear sensors from sample 0
-        if sensors < need or applied < need:
+        if sensors < need or applied < need or not self.gate.armed:
             return False
         return not self.wait_for or (self.wait_for <= self.ready_nodes and sensors >= 1)
 
@@ -223,6 +240,9 @@ class PlantSim(StructNode):
         self._begin_sample()
 
     def _select_command(self, k: int) -> np.ndarray:
+        if self.gate.force_zero():   # safe mode, disarmed, or the supervisor's heartbeat lost
+            self.counts["authority_zero_samples"] += 1
+            return np.zeros(self.m)
         age = k - self.cmd_index
         if age > self.timeout_periods:
             self.counts["command_timeouts"] += 1
@@ -246,14 +266,24 @@ class PlantSim(StructNode):
             if not self.done:
                 self._begin_sample()
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, msg: JointState, info) -> None:
         if not self.active or not self.started or self.done:
+            return
+        gate = self.gate
+        if gate.policy != "any" and gate.fresh() and not gate.admits(gid := message_gid(info)):
+            # not the armed controller (nor, in safe mode, the supervisor): never applied
+            self.counts["foreign_commands"] += 1
+            self.foreign[gid] = self.foreign.get(gid, 0) + 1
             return
         current = int(self.stamps[min(self.k, self.n - 1)])
         decoded = self.cmd_decoder.decode(msg, now_ns=current)
         if decoded is None:
             return
         stamp, values = decoded
+        if gate.force_zero():
+            # safe mode or lost heartbeat: the command only paces a lockstep run
+            self.counts["unauthorized_commands"] += 1
+            values = np.zeros(self.m)
         index = int(np.searchsorted(self.stamps, stamp))
         if index >= self.n or self.stamps[index] != stamp:
             self.counts["unmatched_commands"] += 1
@@ -285,15 +315,23 @@ class PlantSim(StructNode):
         self.publish_diagnostics()
         self.write_final_stats()
 
-    def write_trace(self) -> None:
+    def on_process_exit(self) -> None:
+        """Stopped mid-run (Ctrl-C, SIGTERM): the trace of what ran, marked ``complete=False``."""
+        if getattr(self, "started", False) and not self.done:
+            self.write_trace(n=self.k)
+
+    def write_trace(self, *, n: int | None = None) -> None:
+        """``<run_dir>/trace.npz``: the whole run, or its first ``n`` samples (aborted)."""
         run_dir = str(self.p("run_dir"))
         if not run_dir:
             return
         sc = self.scenario
+        k = self.n if n is None else int(n)
         buf = io.BytesIO()
-        np.savez(buf, t=self.t, y=self.y, u=self.u, x=self.x, w=sc.disturbance[: self.n],
-                 stamp_ns=self.stamps, publish_wall_ns=self.pub_wall_ns,
-                 command_wall_ns=self.cmd_wall_ns, n_done=self.k,
+        np.savez(buf, t=self.t[:k], y=self.y[:k], u=self.u[:k], x=self.x[:k + 1], w=sc.disturbance[:k],
+                 complete=n is None,
+                 stamp_ns=self.stamps[:k], publish_wall_ns=self.pub_wall_ns[:k],
+                 command_wall_ns=self.cmd_wall_ns[:k], n_done=self.k,
                  dt_s=self.dt_s, lockstep=self.lockstep, config_sha256=sc.config_sha256,
                  sensor_names=np.array([s.name for s in sc.sensors]),
                  actuator_names=np.array([a.name for a in sc.actuators]))
@@ -310,11 +348,23 @@ class PlantSim(StructNode):
         out = {"samples": self.k, "n_steps": self.n, "done": self.done, "lockstep": self.lockstep,
                "started": self.started}
         out |= self.counts
+        out["command_authority"] = self.gate.describe()
+        if self.foreign:
+            if any(g not in self.foreign_names for g in self.foreign):
+                try:   # named while the graph still knows them (the final stats come after shutdown)
+                    self.foreign_names |= {gid: node for node, gid in
+                                           publisher_gids(self, str(self.p("command_topic"))).items()}
+                except Exception:  # noqa: BLE001 - context already shut down
+                    pass
+            out["foreign_command_sources"] = ", ".join(f"{self.foreign_names.get(g, 'unnamed:' + g[:12])}={n}"
+                                                       for g, n in sorted(self.foreign.items()))
         out |= self.timing.as_dict()
         return out
 
     def health(self) -> tuple[int, str]:
         safe = self.counts["command_timeouts"] or self.counts["lockstep_timeouts"]
+        if self.counts["foreign_commands"]:
+            return 1, f"dropped {self.counts['foreign_commands']} commands of publishers without authority"
         if self.done:
             return (1 if safe else 0), "done"
         if safe:

@@ -1,5 +1,10 @@
 """``recorder``: lifecycle node writing every run into a rosbag2-compatible MCAP bag.
 
+A :class:`~structctl_ros.nodes.common.StructNode` like every node of the suite: parameters
+from :class:`~structctl_ros.nodes.common.ParamSpec` s, a ``/diagnostics`` status (relative
+``diagnostics``: ``<ns>/diagnostics`` under a namespace), ``<run_dir>/recorder.json`` final
+statistics on deactivate and at exit.
+
 Transitions
 -----------
 configure   read and validate parameters, open the bag (FAILURE + logged reason
@@ -9,10 +14,12 @@ activate    subscribe (raw CDR bytes) at once to every typed topic (``NAME:TYPE`
             (re-)discovered every ``discovery_period_s`` (``topics`` empty = all topics)
 deactivate  take what is still queued (nothing received is lost), unsubscribe, flush
 cleanup     close the bag (summary, ``metadata.yaml``)
-shutdown    close the bag if still open
+shutdown    take what is queued, close the bag if still open
 
 Parameters
 ----------
+Besides the common ones (``run_dir``, ``diagnostics_period_s``, ...):
+
 topics : string[]            topics to record; empty = every discovered topic. An entry
                              ``NAME:pkg/msg/Type`` is subscribed at activation (before any
                              publisher exists: nothing is missed from its first message);
@@ -26,19 +33,30 @@ max_bag_duration_s : float   split threshold per file (0 = none)
 chunk_size_bytes : int       MCAP chunk size; each finished chunk is flushed to disk
 queue_depth : int            subscription history depth (keep_last)
 discovery_period_s : float   topic re-discovery period
-stats_period_s : float       period of the ``~/stats`` JSON publication
+stats_period_s : float       period of the counts report: the ``/diagnostics`` status is
+                             published every ``min(stats_period_s, diagnostics_period_s)``
 ready_topic : string         latched std_msgs/String: the recorder's name once its typed
                              subscriptions exist (a plant with ``wait_for: recorder`` starts
                              only then); empty (default) = no announcement
+autostart : bool             configure and activate at process start (default true: the
+                             recorder records by itself; false: a lifecycle manager does it)
 
-Per-topic counts are published as JSON (std_msgs/String) on ``~/stats`` (latched, so a
-late reader still gets the final counts).
+The recorder's own parameters accept any type at declaration and are checked in configure
+(:func:`validate_parameters`: a wrong type fails the transition naming the parameter).
 
-Ingest: the subscriptions live on a :class:`~structctl_ros.nodes.common.HotLoop` (own thread,
-raw wait set, every ready subscription drained per wake); lifecycle and parameter services
-and the timers stay on the executor. Typed subscriptions are created in list order: put the
-topics whose readers the publishers count (``sensors``, ``applied``, ``command``) last, so a
-publisher that sees the recorder on them has already matched the earlier ones.
+Diagnostics: per recorded topic a key ``recorded <topic>`` with its message count
+(:func:`count_key`, read back with :func:`recorded_counts`), plus ``total``,
+``write_errors`` and ``bag_dir``; level WARN once a message could not be written (it is
+missing from the bag), ERROR when configure failed. The ``/diagnostics`` topic itself is
+recorded only when listed in ``topics`` or, in discovery mode, once a node other than the
+recorder publishes on it (the recorder never records a topic only it publishes).
+
+Ingest: the subscriptions live on the node's :class:`~structctl_ros.nodes.common.HotLoop`
+(own thread, raw wait set, every ready subscription drained per wake); lifecycle and
+parameter services and the timers stay on the executor. Typed subscriptions are created in
+list order: put the topics whose readers the publishers count (``sensors``, ``applied``,
+``command``) last, so a publisher that sees the recorder on them has already matched the
+earlier ones.
 """
 from __future__ import annotations
 
@@ -46,12 +64,14 @@ import argparse
 import functools
 import importlib
 import json
+import math
+import signal
 import struct
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 from structctl_ros.bag.writer import BagWriter, QosProfile
 from structctl_ros.core.errors import ConfigError, StructCtlError, describe
@@ -59,6 +79,7 @@ from structctl_ros.core.errors import ConfigError, StructCtlError, describe
 NODE_NAME = "recorder"
 DEFAULT_EXCLUDE = ("/rosout", "/parameter_events")
 COMPRESSIONS = ("none", "zstd", "lz4")
+COUNT_KEY_PREFIX = "recorded "
 
 
 @dataclass(frozen=True)
@@ -94,11 +115,40 @@ PARAMETER_DEFAULTS: dict[str, Any] = {
     "ready_topic": "",
 }
 
+PARAMETER_DESCRIPTIONS: dict[str, str] = {
+    "topics": "topics to record (NAME: once discovered; NAME:pkg/msg/Type: subscribed at "
+              "activation); empty = every discovered topic",
+    "exclude_topics": "topics never recorded",
+    "bag_dir": "bag directory (new or empty); empty = bags/<run_name or UTC timestamp>",
+    "run_name": "names the default bag directory",
+    "compression": "MCAP chunk compression: none | zstd | lz4",
+    "max_bag_size_bytes": "start a new file at this size (0 = never)",
+    "max_bag_duration_s": "start a new file after this long (0 = never)",
+    "chunk_size_bytes": "MCAP chunk size; each finished chunk is flushed to disk",
+    "queue_depth": "KEEP_LAST depth of the recording subscriptions",
+    "discovery_period_s": "period of the discovery of untyped topics",
+    "stats_period_s": "period of the counts report on /diagnostics (the shorter of this and "
+                      "diagnostics_period_s applies)",
+    "ready_topic": "latched std_msgs/String: the recorder's name once its typed subscriptions "
+                   "exist; empty = no announcement",
+}
+
 
 def default_bag_dir(run_name: str) -> Path:
     """``bags/<run_name>`` or ``bags/<UTC timestamp>``."""
     name = run_name or time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     return Path("bags") / name
+
+
+def count_key(topic: str) -> str:
+    """Diagnostics key of the message count of ``topic``."""
+    return COUNT_KEY_PREFIX + topic
+
+
+def recorded_counts(values: Mapping[str, str]) -> dict[str, int]:
+    """Per-topic counts (topic -> messages) from the key/values of a recorder status."""
+    return {k[len(COUNT_KEY_PREFIX):]: int(v) for k, v in values.items()
+            if k.startswith(COUNT_KEY_PREFIX)}
 
 
 def _number(raw: dict[str, Any], name: str, kind: type, *, minimum: float) -> Any:
@@ -181,9 +231,8 @@ def header_stamp_ns(data: bytes) -> int:
 
 # --------------------------------------------------------------------- rclpy side
 import rclpy  # noqa: E402
-from rclpy.duration import Duration  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn  # noqa: E402
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import (  # noqa: E402
     DurabilityPolicy,
@@ -192,9 +241,15 @@ from rclpy.qos import (  # noqa: E402
     ReliabilityPolicy,
 )
 from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
 
-from structctl_ros.nodes.common import HotLoop, latched_qos, split_ros_args, steady_clock  # noqa: E402
+from structctl_ros.nodes.common import (  # noqa: E402
+    NS_PER_S,
+    ParamSpec,
+    StructNode,
+    format_usage,
+    split_ros_args,
+    steady_clock,
+)
 
 
 def _rmw_time(duration: Any) -> tuple[int, int]:
@@ -248,30 +303,23 @@ def _has_header(cls: Any) -> bool:
     return bool(fields) and fields[0] == ("header", "std_msgs/Header")
 
 
-class _RawHotLoop(HotLoop):
-    """:class:`HotLoop` whose subscriptions deliver raw CDR bytes.
-
-    ``HotLoop.subscribe`` has no ``raw`` switch (requested upstream: ``subscribe(...,
-    raw=False)``); this is the only difference.
-    """
-
-    def subscribe(self, msg_type, topic: str, callback, qos):
-        sub = self.helper.create_subscription(msg_type, topic, callback, qos, raw=True)
-        self._subs.append((sub, callback))
-        return sub
-
-
-class RecorderNode(LifecycleNode):
+class RecorderNode(StructNode):
     """Lifecycle node recording topics to a bag (see module docstring)."""
 
+    NODE_NAME = NODE_NAME
+    DESCRIPTION = ("Recorder: writes the listed (or every discovered) topic into a "
+                   "rosbag2-compatible MCAP bag; counts per topic on /diagnostics.")
+    PARAMETERS = tuple(ParamSpec(key, default, PARAMETER_DESCRIPTIONS[key])
+                       for key, default in PARAMETER_DEFAULTS.items()) + (
+        ParamSpec("autostart", True, "configure and activate at process start (false: wait for a "
+                                     "lifecycle manager, e.g. the supervisor)"),
+    )
+
     def __init__(self, *, node_name: str = NODE_NAME, **kwargs: Any) -> None:
-        super().__init__(node_name, **kwargs)
-        dynamic = ParameterDescriptor(dynamic_typing=True)
-        for key, default in PARAMETER_DEFAULTS.items():
-            self.declare_parameter(key, default, dynamic)
+        self.NODE_NAME = node_name  # StructNode names the node after NODE_NAME
+        super().__init__(**kwargs)
         self.config: RecorderConfig | None = None
         self.writer: BagWriter | None = None
-        self.hot_loop = _RawHotLoop(self)
         self._typed: list[tuple[str, Any, str]] = []
         self._subs: dict[str, Any] = {}
         self._types: dict[str, str] = {}
@@ -279,10 +327,28 @@ class RecorderNode(LifecycleNode):
         self._stamped: dict[str, bool] = {}
         self._skipped: set[str] = set()
         self._errors = 0
-        self._timers: list[Any] = []
-        self._stats_pub: Any = None
-        self._ready_pub: Any = None
-        self._active = False
+        self._discovery_timer: Any = None
+        self._recording = False
+        self._apply_stats_period()
+
+    def declare_parameter(self, name: str, value: Any = None, descriptor: Any = None,
+                          ignore_override: bool = False) -> Any:
+        """The recorder's own parameters take any type (:func:`validate_parameters` checks
+        them in configure, so a wrong type fails the transition instead of the process)."""
+        if descriptor is None and name in PARAMETER_DEFAULTS:
+            descriptor = ParameterDescriptor(dynamic_typing=True)
+        return super().declare_parameter(name, value, descriptor, ignore_override)
+
+    def _apply_stats_period(self) -> None:
+        """Report the counts every ``stats_period_s`` when that is shorter than the common
+        ``diagnostics_period_s`` (an invalid value is left to configure to reject)."""
+        period = self.get_parameter("stats_period_s").value
+        if isinstance(period, bool) or not isinstance(period, (int, float)):
+            return
+        if math.isfinite(period) and period > 0:
+            period_ns = int(round(period * NS_PER_S))
+            if period_ns < self._diag_timer.timer_period_ns:
+                self._diag_timer.timer_period_ns = period_ns
 
     # ------------------------------------------------------------- parameters
     def _raw_parameters(self) -> dict[str, Any]:
@@ -293,82 +359,63 @@ class RecorderNode(LifecycleNode):
         return raw
 
     # ------------------------------------------------------------- transitions
-    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        try:
-            self.config = validate_parameters(self._raw_parameters())
-            typed = [(self.resolve_topic_name(n), message_class(t), t)
-                     for n, t in self.config.typed_topics]
-            self.writer = BagWriter(
-                self.config.bag_dir,
-                compression=self.config.compression,
-                chunk_size_bytes=self.config.chunk_size_bytes,
-                max_bag_size_bytes=self.config.max_bag_size_bytes,
-                max_bag_duration_s=self.config.max_bag_duration_s,
-                custom_data={"recorder_node": self.get_fully_qualified_name()},
-            )
-        except StructCtlError as exc:
-            self.get_logger().error(f"configure failed: {exc}")
-            self.config = None
-            return TransitionCallbackReturn.FAILURE
-        self._typed = typed
-        self._stats_pub = self.create_publisher(String, "~/stats", latched_qos())
-        if self.config.ready_topic:
-            self._ready_pub = self.create_publisher(String, self.config.ready_topic, latched_qos())
-        self.get_logger().info(f"recording into {self.config.bag_dir}")
-        return TransitionCallbackReturn.SUCCESS
+    def configure_node(self) -> None:
+        config = validate_parameters(self._raw_parameters())
+        typed = [(self.resolve_topic_name(n), message_class(t), t) for n, t in config.typed_topics]
+        self.writer = BagWriter(
+            config.bag_dir,
+            compression=config.compression,
+            chunk_size_bytes=config.chunk_size_bytes,
+            max_bag_size_bytes=config.max_bag_size_bytes,
+            max_bag_duration_s=config.max_bag_duration_s,
+            custom_data={"recorder_node": self.get_fully_qualified_name()},
+        )
+        self.config, self._typed = config, typed
+        self._registered, self._stamped, self._types, self._skipped = set(), {}, {}, set()
+        self._errors = 0
+        self.get_logger().info(f"recording into {config.bag_dir}")
 
-    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+    def activate_node(self) -> None:
         assert self.config is not None
-        self._active = True
+        self._recording = True
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.queue_depth,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
         for name, cls, msg_type in self._typed:
             self._add_subscription(name, cls, msg_type, qos)
-        self.hot_loop.start()
-        if self._ready_pub is not None:
-            self._ready_pub.publish(String(data=self.get_name()))
+        if self.config.ready_topic:
+            self.announce_ready_when(lambda: True)  # the typed subscriptions exist now
         self.discover()
-        self._timers = [self.create_timer(self.config.stats_period_s, self.publish_stats, clock=steady_clock())]
         if self.config.topics or not self._typed:
-            self._timers.append(self.create_timer(self.config.discovery_period_s, self.discover,
-                                                  clock=steady_clock()))
-        return super().on_activate(state)
+            self._discovery_timer = self.create_timer(self.config.discovery_period_s, self.discover,
+                                                      clock=steady_clock())
 
-    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+    def deactivate_node(self) -> None:
         self._stop_recording()
-        self.publish_stats()
-        return super().on_deactivate(state)
 
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+    def cleanup_node(self) -> None:
         self.close_bag()
-        for pub in (self._stats_pub, self._ready_pub):
-            if pub is not None:
-                self.destroy_publisher(pub)
-        self._stats_pub = self._ready_pub = None
-        return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
         self._stop_recording()
+        result = super().on_shutdown(state)  # final stats with everything taken
         self.close_bag()
-        return TransitionCallbackReturn.SUCCESS
+        return result
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
         self._stop_recording()
         self.close_bag()
-        return TransitionCallbackReturn.SUCCESS
-
-    def destroy_node(self) -> None:
-        self.hot_loop.destroy()
-        super().destroy_node()
+        return super().on_error(state)
 
     # ---------------------------------------------------------------- recording
     def _stop_recording(self) -> None:
         """Stop the hot loop, take every message still queued, unsubscribe, flush."""
-        self._active = False
-        for timer in self._timers:
-            self.destroy_timer(timer)
-        self._timers = []
+        self._recording = False
+        if self._discovery_timer is not None:
+            self.destroy_timer(self._discovery_timer)
+            self._discovery_timer = None
         self.hot_loop.stop()
         self.drain()
         for sub in self._subs.values():
@@ -398,6 +445,16 @@ class RecorderNode(LifecycleNode):
                     f"bag closed: {summary.message_count} messages in {len(summary.files)} file(s)"
                 )
 
+    def finish(self) -> dict[str, int]:
+        """End of the process: take what is queued, write the final stats, close the bag;
+        returns the counts per topic."""
+        self.active = False
+        self._stop_recording()
+        counts = self.counts()
+        self.write_final_stats()
+        self.close_bag()
+        return counts
+
     def _wanted(self, name: str) -> bool:
         assert self.config is not None
         own = name.startswith(self.get_fully_qualified_name() + "/")
@@ -407,15 +464,20 @@ class RecorderNode(LifecycleNode):
             return not self._typed
         return name in {self.resolve_topic_name(t) for t in self.config.topics}
 
+    def _others(self, pubs: Sequence[Any]) -> list[Any]:
+        """The publishers that are not this node (its own ``/diagnostics``, ready topic)."""
+        me = (self.get_name(), self.get_namespace())
+        return [p for p in pubs if (p.node_name, p.node_namespace) != me]
+
     def discover(self) -> None:
         """Subscribe to every wanted untyped topic that has appeared since the last call."""
-        if not self._active or self.writer is None:
+        if not self._recording or self.writer is None:
             return
         new = []
         for name, types in self.get_topic_names_and_types():
             if name in self._subs or name in self._skipped or not self._wanted(name):
                 continue
-            pubs = self.get_publishers_info_by_topic(name)
+            pubs = self._others(self.get_publishers_info_by_topic(name))
             if pubs:
                 new.append((name, types[0], pubs))
         if not new:
@@ -453,7 +515,7 @@ class RecorderNode(LifecycleNode):
         self._stamped[name] = _has_header(cls)
         self._types[name] = msg_type
         self._subs[name] = self.hot_loop.subscribe(
-            cls, name, functools.partial(self._on_message, name), qos)
+            cls, name, functools.partial(self._on_message, name), qos, raw=True)
         self.get_logger().info(f"recording '{name}' ({msg_type})")
 
     def _register(self, name: str, msg_type: str, pubs: Sequence[Any] | None = None) -> None:
@@ -488,28 +550,35 @@ class RecorderNode(LifecycleNode):
 
     def stats(self) -> dict[str, Any]:
         counts = self.counts()
-        return {
+        out: dict[str, Any] = {
             "bag_dir": str(self.config.bag_dir) if self.config else "",
-            "active": self._active,
-            "topics": counts,
             "total": sum(counts.values()),
             "write_errors": self._errors,
         }
+        return out | {count_key(topic): n for topic, n in sorted(counts.items())}
 
-    def publish_stats(self) -> None:
-        if self._stats_pub is not None:
-            self._stats_pub.publish(String(data=json.dumps(self.stats(), sort_keys=True)))
+    def health(self) -> tuple[int, str]:
+        if self._errors:
+            return 1, f"recording; {self._errors} message(s) could not be written (missing from the bag)"
+        return 0, "recording"
 
 
 # ------------------------------------------------------------------------ CLI
 def build_parser(prog: str = "recorder") -> argparse.ArgumentParser:
+    """The ``recorder`` command line; ``--help`` also lists the node's parameters."""
+    usage = format_usage(NODE_NAME, RecorderNode.DESCRIPTION, RecorderNode.all_parameters())
     parser = argparse.ArgumentParser(
         prog=prog,
-        description="Record ROS 2 topics into a rosbag2-compatible MCAP bag "
-                    "(lifecycle node 'recorder', configured and activated at start; "
-                    "Ctrl-C / SIGTERM closes the bag).",
+        description="Record ROS 2 topics into a rosbag2-compatible MCAP bag (lifecycle node\n"
+                    "'recorder', configured and activated at start unless parameter autostart\n"
+                    "is false; Ctrl-C / SIGTERM closes the bag). Options override the parameters\n"
+                    "given with --ros-args (--params-file FILE, -p name:=value).",
+        epilog=usage[usage.index("parameters (ros__parameters):"):],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_record_arguments(parser)
+    parser.add_argument("--autostart", action="store_true",
+                        help="configure and activate at start (the default: parameter autostart)")
     return parser
 
 
@@ -563,26 +632,38 @@ def overrides_from_args(args: argparse.Namespace) -> list[Parameter]:
 
 
 def run_recorder(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
-    """Run the recorder until shutdown; returns a process exit code."""
-    rclpy.init(args=["recorder", *ros_args])
+    """Run the recorder until shutdown (or ``args.duration``); returns a process exit code.
+
+    Configures and activates the node itself when ``--autostart`` or parameter
+    ``autostart`` (default true); a failed transition exits 1 after writing the final
+    stats. At exit (SIGINT, SIGTERM, duration) it takes what is queued, writes
+    ``<run_dir>/recorder.json``, closes the bag and prints ``{"bag_dir", "topics"}`` as JSON.
+    """
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=["recorder", *ros_args], signal_handler_options=SignalHandlerOptions.ALL)
     node = RecorderNode(parameter_overrides=overrides_from_args(args))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     code = 0
     try:
-        if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-            return 1
-        node.trigger_activate()
+        if getattr(args, "autostart", False) or bool(node.p("autostart")):
+            for trigger in (node.trigger_configure, node.trigger_activate):
+                if trigger() != TransitionCallbackReturn.SUCCESS:
+                    code = 1
+                    return code
         deadline = time.monotonic() + args.duration if args.duration > 0 else None
         while rclpy.ok() and (deadline is None or time.monotonic() < deadline):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node._stop_recording()
-        counts = node.counts()
-        node.close_bag()
-        if node.config is not None:
+        # a second Ctrl-C (a terminal signals the process group, and ros2 launch forwards one
+        # more) must not interrupt the orderly stop: what is queued is still taken and stored
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
+        counts = node.finish()
+        if node.config is not None and code == 0:
             print(json.dumps({"bag_dir": str(node.config.bag_dir), "topics": counts}))
         executor.shutdown()
         node.destroy_node()
@@ -591,9 +672,9 @@ def run_recorder(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point: ``recorder [options] [--ros-args ...]``."""
+    """Entry point: ``recorder [options] [--autostart] [--ros-args ...]``."""
     argv, ros_args = split_ros_args(argv)
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args([a for a in argv if a])  # launch may pass an empty argument
     return run_recorder(args, ros_args)
 
 

@@ -39,9 +39,11 @@ services, /diagnostics, futures) runs under ``hot_loop.lock``.
 
 ``/diagnostics``: the supervisor ignores any array that contains its own status (its own
 aggregated output, so no feedback loop) and re-publishes one array with its own status
-(name = its fully qualified name) followed by one status per managed node named
-``<supervisor>/<node>``, carrying the node's latest key/values (timing, drops, ...) plus
-``lifecycle_state`` and ``heartbeat_age_s``.
+(name = its fully qualified name) followed by one status per managed node (the recorder
+included) named ``<supervisor>/<node>``, carrying the node's latest key/values (timing,
+drops, recorded counts, ...) plus ``lifecycle_state`` and ``heartbeat_age_s``. Every node's
+heartbeat is its own ``/diagnostics`` status; the recorder's faults are reported but never
+cause safe mode, and it comes up first and goes down last (``recorder_target``).
 """
 from __future__ import annotations
 
@@ -57,13 +59,14 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, String
+from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from structctl_ros.core.errors import ConfigError
-from structctl_ros.core.supervision import (PLANT_DONE, Fault, LateCheckGuard, SignalCheck, SupervisorStateMachine,
+from structctl_ros.core.supervision import (ADVISORY_KINDS, PLANT_DONE, Fault, LateCheckGuard, SignalCheck, SupervisorStateMachine,
                                             Watchdog, WatchdogConfig, next_step, recorder_target)
 
+from .authority import AUTHORITY_TOPIC, AuthorityIssuer, message_gid
 from .common import (DIAGNOSTICS_TOPIC, NS_PER_S, ChannelDecoder, JointStateEncoder, ParamSpec, StructNode, diagnostics_qos, latched_qos,
                      load_design_param, load_scenario_param, main as node_main, sensor_qos, stamp_of,
                      _kv)
@@ -111,10 +114,14 @@ class SupervisorNode(StructNode):
         ParamSpec("bringup_timeout_s", 60.0, "configuring/armed longer than this -> disarmed"),
         ParamSpec("truth_topic", "truth", "JointState: plant state (only read with displacement_source truth)"),
         ParamSpec("recorder_node", "", "recorder to manage as well (empty = none): brought up before, "
-                  "deactivated after the managed nodes; heartbeat = its ~/stats; its faults are "
-                  "reported but never cause safe mode"),
+                  "deactivated after the managed nodes; heartbeat = its /diagnostics like every node's; "
+                  "its faults are reported but never cause safe mode"),
         ParamSpec("recorder_drain_s", 3.0, "after a disarm, keep the recorder active this long once "
                   "the other nodes are inactive (messages still in flight)"),
+        ParamSpec("authority_topic", AUTHORITY_TOPIC, "latched std_msgs/String: the command authority "
+                  "(who may command the actuators), republished every poll tick as the heartbeat"),
+        ParamSpec("authority_timeout_s", 2.0, "the plant holds zero force once the authority heartbeat "
+                  "is older than this"),
         ParamSpec("exit_when_done", False, "once the run has ended (disarmed and every node settled, "
                   "or arm refused) shut this process down: exit code 0 for a healthy run (disarmed "
                   "for 'plant done', no fault), 1 otherwise (what ros2 launch waits for)"),
@@ -142,7 +149,7 @@ class SupervisorNode(StructNode):
         return value if value > 0 else math.inf
 
     def configure_node(self) -> None:
-        from structctl_ros.core.closed_loop import physical_displacement
+        from structctl_ros.core.sim.closed_loop import physical_displacement
 
         sc = load_scenario_param(str(self.p("config_file")))
         self.design = load_design_param(str(self.p("design_file")), sc)
@@ -199,6 +206,12 @@ class SupervisorNode(StructNode):
         self.ns = self.get_namespace().rstrip("/")
         self.fqn = {n: f"{self.ns}/{n}" for n in self.all_nodes}
         self.by_fqn = {v: k for k, v in self.fqn.items()}
+        seen = [f"{ns.rstrip('/')}/{name}" for name, ns in self.get_node_names_and_namespaces()]
+        twice = sorted({n for n in [*self.fqn.values(), self.get_fully_qualified_name()] if seen.count(n) > 1})
+        if twice:
+            raise ConfigError("managed_nodes", f"more than one node named {', '.join(twice)} on this ROS domain "
+                              "(another suite?); run each suite on its own domain (--domain-id) or namespace",
+                              source="parameter")
 
         self.watchdog = Watchdog(self.wd_config, t0_s=_now())
         self.sm = sm
@@ -229,12 +242,12 @@ class SupervisorNode(StructNode):
         # thread) share the watchdog and the state machine with them
         self.make_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self.locked(self._on_diagnostics),
                                diagnostics_qos())
-        self.recorder_stats: dict[str, Any] = {}
-        if recorder:
-            self.make_subscription(String, f"{recorder}/stats", self.locked(self._on_recorder_stats), 10)
         subscribed = set(topics) | set(checks) | {"sensors"}
         for key in sorted(subscribed):
             topic = str(self.p("truth_topic" if key == "truth" else f"{key}_topic"))
+            if key == "command":   # who wrote each command matters: message info
+                self.make_subscription(JointState, topic, self._on_command_data, qos, hot=True, with_info=True)
+                continue
             self.make_subscription(JointState, topic, lambda msg, key=key: self._on_data(key, msg), qos,
                                    hot=True)  # per-sample data: the hot loop thread, not the executor
         names = {"sensors": [x.name for x in sc.sensors], "command": [a.name for a in sc.actuators],
@@ -248,6 +261,10 @@ class SupervisorNode(StructNode):
         self.zero_encoder = JointStateEncoder([a.name for a in sc.actuators], field="effort")
         self.zero_u = np.zeros(len(sc.actuators))
         self.pub_command = self.make_publisher(JointState, str(self.p("command_topic")))
+        self.authority = AuthorityIssuer(self, command_topic=str(self.p("command_topic")),
+                                         authority_topic=str(self.p("authority_topic")),
+                                         controller_fqn=self.fqn[controller],
+                                         timeout_s=self._positive("authority_timeout_s"), qos=latched_qos())
         self.make_subscription(Bool, str(self.p("done_topic")), self.locked(self._on_done), latched_qos())
 
     def _watch_topics(self, nodes: list[str]) -> list[str]:
@@ -363,7 +380,7 @@ class SupervisorNode(StructNode):
         t = _now()
         for status in msg.status:
             node = self.by_fqn.get(status.name)
-            if node is None or node == self.recorder:
+            if node is None:
                 self.diag_counts["diagnostics_ignored"] += 1
                 continue
             level = status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
@@ -372,19 +389,6 @@ class SupervisorNode(StructNode):
                 continue
             self.node_status[node] = (t, status)
             self._handle(self.watchdog.update_heartbeat(t, node, level=level, message=status.message))
-
-    def _on_recorder_stats(self, msg: String) -> None:
-        """The recorder's ``~/stats`` JSON is its heartbeat (it publishes no diagnostics)."""
-        if self.sm is None:
-            return
-        try:
-            self.recorder_stats = json.loads(msg.data)
-        except ValueError:
-            self.recorder_stats = {"unreadable_stats": msg.data[:200]}
-        errors = self.recorder_stats.get("write_errors", 0)
-        level = 1 if isinstance(errors, int) and errors > 0 else 0
-        self._handle(self.watchdog.update_heartbeat(_now(), self.recorder, level=level,
-                                                    message=f"write_errors {errors}"))
 
     def _decode(self, key: str, msg: JointState) -> np.ndarray | None:
         """Validated values of ``msg`` (drops counted per reason, like every node); a
@@ -397,6 +401,30 @@ class SupervisorNode(StructNode):
                 self._handle(self.watchdog.update_topic(_now(), key, self.decoders[key].rejected_values))
             return None
         return decoded[1]
+
+    def _on_command_data(self, msg: JointState, info) -> None:
+        """A message on the command topic: the controller's is watched; one of any other
+        publisher (never applied by the plant) is a fault naming its node."""
+        if self.sm is None:
+            return
+        gid = message_gid(info)
+        if self.authority.is_own(gid):
+            return  # our own zero command
+        if not self.authority.is_controller(gid):
+            source = self.authority.node_of(gid)
+            if source is None:
+                return   # a publisher the graph does not name yet: judged once it does
+            if self.authority.report_once(source):
+                self._handle([Fault("foreign_command", source, f"commands on the command topic from {source}, "
+                                    "which has no command authority (dropped by the plant)", _now(), 0.0)])
+            return
+        self._on_data("command", msg)
+
+    def _authority_mode(self) -> str:
+        state = self.sm.state
+        if state in ("armed", "running") or (state == "safe_mode" and not self.sm.publishes_zero):
+            return "armed"
+        return "safe" if state == "safe_mode" else "disarmed"
 
     def _on_data(self, key: str, msg: JointState) -> None:
         if self.sm is None:
@@ -445,8 +473,12 @@ class SupervisorNode(StructNode):
             faults.append(Fault("transition_failed", "supervisor", f"bring-up not finished within "
                                 f"{self.bringup_timeout_s:g} s in state {state!r}: {', '.join(late) or 'no fresh data'}",
                                 t, t - self.state_since))
+        self.authority.refresh_graph()
+        faults += [Fault("foreign_publisher", node, f"{node} publishes on the command topic without "
+                         "command authority", t, 0.0) for node in self.authority.new_foreign_publishers()]
         self._handle(faults)
         self._advance(t)
+        self.authority.publish(self._authority_mode())   # also the heartbeat
 
     def _advance(self, t: float) -> None:
         watched = [x for x in self.wd_config.topics if not (self.sm.publishes_zero and x == "command")]
@@ -464,8 +496,10 @@ class SupervisorNode(StructNode):
         for f in faults:
             self.faults.append(f)
             self.get_logger().error(f"fault {f} (detected {f.delay_s:.4g} s after the last good message)")
-        # a lost recorder is reported, but never takes the structure into safe mode
-        faults = [f for f in faults if self.recorder is None or f.source != self.recorder]
+        # a lost recorder, and commands the plant never applies (no authority), are reported,
+        # but never take the structure into safe mode (else any process could)
+        faults = [f for f in faults if (self.recorder is None or f.source != self.recorder)
+                  and f.kind not in ADVISORY_KINDS]
         if faults and self.sm.on_faults(faults[0].t_s, faults):
             self._on_state_change()
             self._reconcile()
@@ -693,15 +727,7 @@ class SupervisorNode(StructNode):
             entry = self.node_status.get(n)
             status = DiagnosticStatus(name=f"{own}/{n}", hardware_id="structctl_ros")
             extra = [KeyValue(key="lifecycle_state", value=self.observed[n])]
-            if n == self.recorder:
-                hb = self.watchdog.last_heartbeat_s.get(n)
-                status.level = DiagnosticStatus.OK if hb is not None else DiagnosticStatus.STALE
-                status.message = "recording" if hb is not None else "no stats received"
-                if hb is not None:
-                    extra.append(KeyValue(key="heartbeat_age_s", value=_kv(t - hb)))
-                extra += [KeyValue(key=str(k), value=json.dumps(v) if isinstance(v, dict) else _kv(v))
-                          for k, v in self.recorder_stats.items()]
-            elif entry is None:
+            if entry is None:
                 status.level, status.message = DiagnosticStatus.STALE, "no diagnostics received"
             else:
                 rx, src = entry

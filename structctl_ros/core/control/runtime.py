@@ -19,7 +19,7 @@ from ..errors import DesignError
 from . import _checks as chk
 
 __all__ = ["KalmanBucyEstimator", "DiscreteKalmanEstimator", "StateFeedbackLaw",
-           "OutputFeedbackLaw", "Saturation", "build_estimator", "build_law"]
+           "OutputFeedbackLaw", "Saturation"]
 
 
 def _vec(name: str, value, n: int) -> np.ndarray:
@@ -204,30 +204,3 @@ class OutputFeedbackLaw(_GainLaw):
 
     def __init__(self, G, *, name: str = "output_feedback", saturation: Saturation | None = None) -> None:
         super().__init__(name, G, saturation)
-
-
-def build_estimator(design, *, x0=None):
-    """The runtime estimator described by ``design.estimator_kind`` / ``design.estimator``.
-
-    Returns ``None`` for ``estimator_kind == "none"`` (direct output feedback only).
-    """
-    e = design.estimator
-    if design.estimator_kind == "kalman_bucy":
-        return KalmanBucyEstimator(e["A"], e["B"], e["C"], e["D"], e["L"], design.dt_s, x0=x0)
-    if design.estimator_kind == "discrete_kalman":
-        return DiscreteKalmanEstimator(e["Ad"], e["Bd"], e["C"], e["D"], e["K"], x0=x0)
-    if design.estimator_kind == "none":
-        return None
-    raise DesignError(f"design estimator_kind: expected 'kalman_bucy', 'discrete_kalman' or "
-                      f"'none', got {design.estimator_kind!r}")
-
-
-def build_law(design, name: str | None = None):
-    """The control law ``name`` of ``design`` (its ``default_law`` when None)."""
-    name = design.default_law if name is None else name
-    if name not in design.gains:
-        raise DesignError(f"law name: expected one of {sorted(design.gains)}, got {name!r}")
-    sat = None if design.input_limits is None else Saturation(design.input_limits)
-    if design.law_signals[name] == "output":
-        return OutputFeedbackLaw(design.gains[name], name=name, saturation=sat)
-    return StateFeedbackLaw(design.gains[name], name=name, saturation=sat)

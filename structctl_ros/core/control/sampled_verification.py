@@ -36,7 +36,8 @@ from ..discretize import zoh_matrices
 from ..errors import DesignError
 from . import _checks as chk
 from .output_feedback import output_feedback
-from .runtime import DiscreteKalmanEstimator, KalmanBucyEstimator, build_estimator, build_law
+from .registry import build_estimator, build_law
+from .runtime import DiscreteKalmanEstimator, KalmanBucyEstimator
 
 __all__ = ["delayed_zoh", "SampledController", "controller_from_runtime", "controller_for",
            "output_feedback_controller", "SampledLoop", "sampled_loop", "SampledVerification",
@@ -133,7 +134,7 @@ def _runtime_matrices(estimator) -> dict[str, np.ndarray]:
 
 
 def controller_from_runtime(estimator, law, *, n_outputs: int) -> SampledController:
-    """The :class:`SampledController` of runtime objects (``runtime.build_estimator/build_law``).
+    """The :class:`SampledController` of runtime objects (``registry.build_estimator/build_law``).
 
     Parameters
     ----------

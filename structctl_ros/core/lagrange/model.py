@@ -42,8 +42,9 @@ from types import MappingProxyType
 from typing import Callable, Mapping
 
 import sympy
-import yaml
 
+
+from ..config.loading import read_yaml
 from ..errors import ConfigError, describe
 from .expressions import MATH_FUNCTIONS, parse_expression, real_symbol
 
@@ -300,12 +301,5 @@ def load_lagrangian(path: str | Path) -> LagrangianModel:
     ConfigError
         Unreadable file, invalid YAML or an invalid model (field named).
     """
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError("<file>", f"cannot read {str(path)!r}: {exc.strerror}") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError("<file>", f"invalid YAML in {str(path)!r}: {exc}") from None
+    raw = read_yaml(path, "<file>")   # bounded: size, aliases, nesting, duplicate keys
     return lagrangian_from_dict(raw)

@@ -14,11 +14,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
-from .errors import ConfigError, describe
+from ..errors import ConfigError, describe
 
 __all__ = [
     "REQUIRED", "Spec", "Number", "Text", "Flag", "ListOf", "NumberOrList", "Matrix",
-    "Record", "Tagged", "OneOrMany", "join", "index",
+    "Record", "Tagged", "OneOrMany", "NumberArray", "join", "index",
 ]
 
 
@@ -43,6 +43,14 @@ def index(path: str, i: int) -> str:
 
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_finite(value: int | float) -> bool:
+    """Finite and within the float range (an int beyond ~1.8e308 is not a usable number)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 class Spec:
@@ -82,8 +90,8 @@ class Number(Spec):
         kind = "an integer" if self.integer else "a number"
         if not _is_number(value):
             raise ConfigError(path, f"expected {kind}, got {describe(value)}")
-        if not math.isfinite(value):
-            raise ConfigError(path, f"expected a finite number, got {value!r}")
+        if not _is_finite(value):
+            raise ConfigError(path, f"expected a finite number, got {describe(value)}")
         if self.integer:
             if float(value) != int(value):
                 raise ConfigError(path, f"expected an integer, got {value!r}")
@@ -116,7 +124,7 @@ class Text(Spec):
         if not value and not self.allow_empty:
             raise ConfigError(path, "expected a non-empty string, got ''")
         if self.choices is not None and value not in self.choices:
-            raise ConfigError(path, f"{value!r} is not one of {', '.join(self.choices)}")
+            raise ConfigError(path, f"{describe(value)} is not one of {', '.join(self.choices)}")
         return value
 
 
@@ -321,3 +329,39 @@ class OneOrMany(Spec):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(path, f"expected a mapping or a list of mappings, got {describe(value)}")
         return [self.item.check(v, index(path, i)) for i, v in enumerate(value)]
+
+
+@dataclass(frozen=True, eq=False)
+class NumberArray(Spec):
+    """A finite number, a non-empty list of numbers or a matrix (non-empty rows of equal length).
+
+    For design values (weights, noise intensities, gains) whose shape the design checks:
+    returns the value unchanged, so the canonical config keeps what the file gave.
+    """
+
+    default: Any = REQUIRED
+    doc: str = ""
+
+    def check(self, value: Any, path: str) -> Any:
+        number = Number()
+        if _is_number(value):
+            number.check(value, path)
+            return value
+        if not isinstance(value, (list, tuple)) or not value:
+            raise ConfigError(path, "expected a number, a list of numbers or a matrix (a list of rows), "
+                                    f"got {describe(value)}")
+        if not any(isinstance(row, (list, tuple)) for row in value):
+            for i, v in enumerate(value):
+                number.check(v, index(path, i))
+            return value
+        width = None
+        for i, row in enumerate(value):
+            if not isinstance(row, (list, tuple)) or not row:
+                raise ConfigError(index(path, i), f"expected a row (a non-empty list of numbers), got {describe(row)}")
+            if width is None:
+                width = len(row)
+            elif len(row) != width:
+                raise ConfigError(index(path, i), f"expected {width} entries (as row 0), got {len(row)}")
+            for j, v in enumerate(row):
+                number.check(v, f"{index(path, i)}[{j}]")
+        return value

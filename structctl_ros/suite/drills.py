@@ -180,23 +180,16 @@ class Drill:
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     def start(self) -> "Drill":
-        from structctl_ros.commands.run import (NODES, RECORDER, SUPERVISOR, design_for_scenario,
-                                                node_environment, start_node, supervisor_params,
-                                                write_params)
-        from structctl_ros.core.config import load_scenario
-        from structctl_ros.core.control.design import save_design
+        from structctl_ros.commands.run import (NODES, RECORDER, SUPERVISOR, node_environment, start_node,
+                                                supervisor_params, write_params)
+        from structctl_ros.core.scenario import load_scenario
+        from structctl_ros.core.control.artifact import save_design
+        from structctl_ros.core.control.from_scenario import design_for_scenario
 
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.scenario = sc = load_scenario(self.config)
         self.dt_s = sc.dt_s
-        if self.design_kwargs:
-            from structctl_ros.core.control.design import design_from_model
-            from structctl_ros.core.scenario import design_arguments
-
-            plant, kwargs = design_arguments(sc)
-            design = design_from_model(plant, **(kwargs | self.design_kwargs))
-        else:
-            design = design_for_scenario(sc)
+        design = design_for_scenario(sc, **self.design_kwargs)
         design_path = save_design(design, self.run_dir / "design.json")
         self.nodes = list(NODES)
         sup = supervisor_params(sc.dt_s, stale_after_periods=self.stale_after_periods)
@@ -323,7 +316,7 @@ def last_answered(probe: Probe) -> int:
 def response(probe: Probe, scenario, k_from: int = 0) -> dict:
     """Peak |displacement sensor| seen from ``k_from`` on, against the uncontrolled peak of
     the same samples (zero force = the uncontrolled structure: passive, bounded)."""
-    from structctl_ros.core.closed_loop import simulate_closed_loop
+    from structctl_ros.core.sim.closed_loop import simulate_closed_loop
 
     rows = [i for i, s in enumerate(scenario.sensors) if s.kind == "displacement"]
     ys = [(probe.k(st), y) for _, st, y in list(probe.samples["sensors"]) if probe.k(st) >= k_from]

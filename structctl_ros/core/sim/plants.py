@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-from .discretize import DiscreteStateSpace
-from .errors import ConfigError, SimulationError
+from ..discretize import DiscreteStateSpace
+from ..errors import ConfigError, SimulationError
 
 __all__ = ["PlantStepper", "DiscretePlant", "simulate_open_loop"]
 

@@ -2,14 +2,15 @@
 
 Per sample ``k`` (``t_k = k dt_s``, ``u_{-1} = 0``)::
 
-    y_k    = plant.output(u_{k-1}, w_k) + v_k
-    xhat_k = estimator.update(t_k, y_k, u_{k-1})          # if the design has an estimator
-    u_k    = saturation(law.update(t_k, y_k if law.signal == "output" else xhat_k))
+    y_k = plant.output(u_{k-1}, w_k) + v_k
+    u_k = runtime.step(t_k, y_k, u_{k-1})       # ControllerRuntime: xhat_k, law, saturation
     plant.step(u_k, w_k)
 
 ``plant = scenario.make_plant()``: the sampled linear model, or for Lagrangian models the
 nonlinear equations of motion seen in deviations from the operating point (the design's
-coordinates), started from ``scenario.initial_state``.
+coordinates), started from ``scenario.initial_state``. ``runtime`` is the
+:class:`~structctl_ros.core.sim.controller_runtime.ControllerRuntime` the estimator and
+controller nodes run.
 
 The live ROS loop must reproduce this to 1e-9, so nothing here depends on wall time
 and nothing is randomized beyond the scenario's precomputed ``w`` and ``v``.
@@ -20,9 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError, SimulationError
+from ..errors import ConfigError, SimulationError
+from .controller_runtime import ControllerRuntime
 
-__all__ = ["ClosedLoopResult", "simulate_closed_loop", "physical_displacement", "runtime_for", "design_for"]
+__all__ = ["ClosedLoopResult", "simulate_closed_loop", "physical_displacement"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,33 +114,6 @@ def physical_displacement(scenario, x: np.ndarray) -> np.ndarray:
     return pos.copy()
 
 
-def runtime_for(scenario, design, law: str | None):
-    """``(estimator | None, law, saturation)`` runtime objects of ``design`` (control.runtime).
-
-    The law clips to the design's ``input_limits`` itself; ``saturation`` is the
-    scenario's physical actuator limit (``actuators[i].limit_n``) applied on top (a
-    no-op when the design was made with the same limits).
-    """
-    from .control import runtime
-
-    estimator = runtime.build_estimator(design)
-    control_law = runtime.build_law(design, law)
-    saturation = runtime.Saturation(scenario.saturation_n, n_inputs=scenario.discrete.n_inputs)
-    return estimator, control_law, saturation
-
-
-def design_for(scenario, **overrides):
-    """Design the scenario's ``controller`` / ``estimator`` sections (``design_from_model``).
-
-    ``overrides`` replace keyword arguments of :func:`~structctl_ros.core.scenario.design_arguments`.
-    """
-    from .control.design import design_from_model
-    from .scenario import design_arguments
-
-    plant, kwargs = design_arguments(scenario, **overrides)
-    return design_from_model(plant, **kwargs)
-
-
 def simulate_closed_loop(scenario, design=None, *, law: str | None = None,
                          n_steps: int | None = None) -> ClosedLoopResult:
     """Run ``scenario`` with ``design`` (None: uncontrolled, ``u = 0``).
@@ -164,29 +139,25 @@ def simulate_closed_loop(scenario, design=None, *, law: str | None = None,
     dss = scenario.discrete
     m, p = dss.n_inputs, dss.n_outputs
     plant = scenario.make_plant()
-    if design is None:
-        estimator, control_law, saturation = None, None, None
-    else:
-        estimator, control_law, saturation = runtime_for(scenario, design, law)
-    if estimator is not None:
-        estimator.reset()
+    runtime = None if design is None else ControllerRuntime.from_design(
+        design, law=law, saturation_n=scenario.saturation_n)
+    if runtime is not None:
+        runtime.reset()
+    estimating = runtime is not None and runtime.estimator is not None
     w, v = scenario.disturbance, scenario.sensor_noise
     x = np.empty((n + 1, dss.n_states))
     y = np.empty((n, p))
     u = np.zeros((n, m))
-    xhat = None if estimator is None else np.empty((n, estimator.n_states))
+    xhat = np.empty((n, runtime.estimator.n_states)) if estimating else None
     x[0] = plant.state
     u_prev = np.zeros(m)
     for k in range(n):
         t_k = k * scenario.dt_s
         y[k] = plant.output(u_prev, w[k]) + v[k]
-        if control_law is not None:
-            if estimator is not None:
-                xhat[k] = estimator.update(t_k, y[k], u_prev)
-            # direct output feedback reads y_k, state feedback the estimate (as nodes/controller.py)
-            output_law = getattr(control_law, "signal", "state") == "output" or estimator is None
-            u[k] = control_law.update(t_k, y[k] if output_law else xhat[k])
-            saturation.apply(u[k])
+        if runtime is not None:
+            u[k] = runtime.step(t_k, y[k], u_prev)
+            if estimating:
+                xhat[k] = runtime.xhat
         plant.step(u[k], w[k])
         x[k + 1] = plant.state
         u_prev = u[k].copy()
@@ -197,5 +168,5 @@ def simulate_closed_loop(scenario, design=None, *, law: str | None = None,
         t_s=np.arange(n) * scenario.dt_s, x=x, y=y, u=u, xhat=xhat, displacement=disp,
         peak_abs=np.max(np.abs(disp), axis=0), rms=np.sqrt(np.mean(disp ** 2, axis=0)),
         dof_names=tuple(scenario.structure.dof_names),
-        law="none" if control_law is None else str(getattr(control_law, "name", law or "")),
+        law="none" if runtime is None else runtime.law.name,
     )

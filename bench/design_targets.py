@@ -1,0 +1,109 @@
+"""P3's absolute target: design + full-model verification in < 10 s for 10 000 DOF.
+
+Two figures ``design_verify_time`` (no baseline: an absolute target, ``limit`` = 10 s):
+
+* the largest shipped model: the scenario in ``config/`` whose structure has the most DOFs,
+  designed by ``design_for_scenario`` (its own ``controller`` / ``estimator`` sections) with
+  ``controller.verify_modes`` = all its DOFs, so that the closed loop (controller +
+  estimator) is verified on every mode of the structure; loading the scenario (model,
+  discretization) is timed separately (``model_build_s``);
+* a cantilever of ``n_el`` elements (10 000 DOF: 5000 elements) built here with
+  :func:`bench.p3_design_scale.plant`, designed and verified by
+  :func:`bench.p3_design_scale.our_design` (modal analysis, modal LQR on 10 modes,
+  verification on the lowest 100 modes plus the proportional-damping certificate for all
+  the modes beyond: the whole model); FE assembly is timed separately.
+
+Each timed call follows an untimed warm-up on a small model (first-call costs).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+from .common import REPO, figure, time_once
+
+CONFIG_DIR = REPO / "config"
+LIMIT_S = 10.0
+TARGET_DOF = 10_000
+BEAM_MODES = 10
+NO_BASELINE = "none: absolute target (< 10 s for 10 000 DOF)"
+
+
+def largest_config(config_dir: Path = CONFIG_DIR) -> tuple[Path, int]:
+    """``(path, n_dof)`` of the structural scenario in ``config_dir`` with the most DOFs
+    (the first by file name on a tie); files of other schemas (Lagrangian models) are skipped.
+
+    Raises
+    ------
+    FileNotFoundError
+        No structural scenario in ``config_dir``.
+    """
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.errors import ConfigError
+
+    best: tuple[Path, int] | None = None
+    for path in sorted(Path(config_dir).glob("*.yaml")):
+        try:
+            sc = load_scenario(path)
+        except ConfigError:
+            continue
+        n_dof = int(sc.structure.n_dof)
+        if best is None or n_dof > best[1]:
+            best = (path, n_dof)
+    if best is None:
+        raise FileNotFoundError(f"no structural scenario in {config_dir}")
+    return best
+
+
+def config_record(path: Path, tmpdir: Path) -> dict:
+    """``design_verify_time`` of ``path`` with every mode of its structure verified."""
+    from structctl_ros.core.control.from_scenario import design_for_scenario as design_for
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.errors import DesignError
+
+    from .live_chain import scenario_file
+
+    n_dof = int(load_scenario(path).structure.n_dof)
+    ctrl = dict(yaml.safe_load(Path(path).read_text())["controller"], verify_modes=n_dof)
+    full = scenario_file(Path(tmpdir), base=Path(path), name=f"{Path(path).stem}_full_verify", controller=ctrl)
+    build_s, sc = time_once(lambda: load_scenario(full))
+    error = None
+    try:
+        design_for(sc)  # warm-up: imports and first-call costs are not timed
+        design_s, design = time_once(lambda: design_for(sc))
+    except DesignError as exc:
+        design_s, design, error = None, None, str(exc)[:500]
+    meta = {} if design is None else dict(design.metadata or {})
+    rel = Path(path).resolve()
+    rel = rel.relative_to(REPO) if rel.is_relative_to(REPO) else rel
+    return figure("design_verify_time", f"largest shipped model {rel} ({n_dof} DOF), all {n_dof} modes verified",
+                  design_s, "s", None, baseline=NO_BASELINE, limit=LIMIT_S, baseline_status="none",
+                  n_dof=n_dof, config=str(rel), model_build_s=build_s,
+                  ours_stable=design is not None and design.stability == "stable",
+                  verdict=None if design is None else design.stability,
+                  verification=meta.get("verification"), verified_modes=meta.get("full_model_modes"),
+                  ours_error=error)
+
+
+def beam_record(n_el: int, *, r: int = BEAM_MODES) -> dict:
+    """``design_verify_time`` of the P3 cantilever with ``n_el`` elements (2 n_el DOF)."""
+    from .p3_design_scale import our_design, plant
+
+    warm = plant(4)
+    our_design(warm[0], warm[1], warm[2], warm[3], 2, "lqr")  # warm-up: first-call costs
+    build_s, (model, acts, sens, rayleigh) = time_once(lambda: plant(n_el))
+    design_s, ours = time_once(lambda: our_design(model, acts, sens, rayleigh, r, "lqr"))
+    return figure("design_verify_time",
+                  f"cantilever n_el={n_el} ({model.n_dof} DOF), lqr r={r}, lowest {ours['n_verified']} modes "
+                  f"verified + damping certificate beyond", design_s, "s", None, baseline=NO_BASELINE,
+                  limit=LIMIT_S, baseline_status="none", n_dof=model.n_dof, model_build_s=build_s,
+                  ours_stable=ours["stable"], ours_max_re_verified=ours["max_re"],
+                  ours_verified_modes=ours["n_verified"], ours_certificate_beyond=ours["certificate"],
+                  ours_error=ours.get("error"))
+
+
+def records(tmpdir: Path, *, beam_elements: int = TARGET_DOF // 2, config_dir: Path = CONFIG_DIR) -> list[dict]:
+    """The two ``design_verify_time`` records: the largest config, then the beam."""
+    path, _ = largest_config(config_dir)
+    return [config_record(path, tmpdir), beam_record(beam_elements)]

@@ -1,0 +1,342 @@
+"""The estimators and control laws, registered by name.
+
+Every place that needs to know what a method name means (the design, the design
+artifact, the runtime, the configuration schema) looks it up here; nothing else
+compares method names. A law entry carries the design function (gain on the reduced
+modal model), the runtime class, the signal it feeds back (``"state"``: the estimate,
+``"output"``: the measurements) and its configuration keys; an estimator entry carries
+its design function, the matrices it stores in the artifact, the runtime builder and
+the full-model verification of a state-feedback loop closed through it. A new method
+is one :func:`register_law` / :func:`register_estimator` call (as rosbags registers
+its storage plugins in one table).
+
+Design functions receive a :class:`DesignProblem`: the full modal verification model
+``x = [eta; eta']`` (N modes) and the controlled modes.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from ..discretize import zoh_matrices
+from ..errors import DesignError
+from .kalman import discrete_kalman, kalman_bucy
+from .lqr import modal_lqr
+from .modal_control import imsc
+from .output_feedback import output_feedback
+from .pole_placement import place
+from .runtime import DiscreteKalmanEstimator, KalmanBucyEstimator, OutputFeedbackLaw, Saturation, StateFeedbackLaw
+from .spillover import sampled_spillover_analysis, spillover_analysis
+
+__all__ = ["STATE", "OUTPUT", "DesignProblem", "Noise", "Verification", "LawEntry", "EstimatorEntry",
+           "register_law", "register_estimator", "law", "estimator", "law_names", "estimator_names",
+           "law_config_keys", "estimator_config_keys", "law_runtime"]
+
+#: signal kinds a law feeds back
+STATE, OUTPUT = "state", "output"
+_RUNTIME_BY_SIGNAL = {STATE: StateFeedbackLaw, OUTPUT: OutputFeedbackLaw}
+
+
+@dataclass(frozen=True, eq=False)
+class DesignProblem:
+    """What the design functions get.
+
+    Attributes
+    ----------
+    A : (2N, 2N); B : (2N, m); C : (p, 2N); D : (p, m) full modal model ``[eta; eta']``
+    modes : (r,) int, controlled modes; idx_c : (2r,) their states ``[eta_c; eta_c']``
+    Ac : (2r, 2r); Bc : (2r, m); Cc : (p, 2r) the reduced (controlled-mode) model
+    omega_rad_s : (N,) natural frequencies; modal_damping : (N, N) ``Phi^T C Phi``
+    dt_s : runtime sample time (s); stability_tol : required ``-Re(lambda)`` margin (1/s)
+    options : the law options (``state_weight``, ``control_weight``, ``poles``, ``output_gain``)
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    modes: np.ndarray
+    idx_c: np.ndarray
+    Ac: np.ndarray
+    Bc: np.ndarray
+    Cc: np.ndarray
+    omega_rad_s: np.ndarray
+    modal_damping: np.ndarray
+    dt_s: float
+    stability_tol: float
+    options: Mapping[str, Any]
+
+    @property
+    def n_modes(self) -> int:
+        return self.A.shape[0] // 2
+
+
+@dataclass(frozen=True, eq=False)
+class Noise:
+    """Noise model of the estimators: ``G`` (2r, r) ``[0; I]``, ``Qw`` (r, r), ``Rv`` (p, p)."""
+
+    G: np.ndarray
+    Qw: np.ndarray
+    Rv: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Verification:
+    """Full-model closed loop of the primary law: poles (s-plane), offenders, spillover."""
+
+    poles_s: np.ndarray
+    unstable_s: np.ndarray
+    spillover: Mapping[str, float]
+    description: str
+
+
+LawDesign = Callable[[DesignProblem], "tuple[np.ndarray, dict[str, float]]"]
+
+
+@dataclass(frozen=True, eq=False)
+class LawEntry:
+    """A registered control law.
+
+    Attributes
+    ----------
+    name : str
+    signal : STATE or OUTPUT
+    design : problem -> (gain (m, 2r) or (m, p), residuals {name: float})
+    runtime : class ``(gain, *, name, saturation)`` with ``update(t_s, signal) -> u``
+    config_keys : keys of the ``controller`` config section this law reads
+    verify : problem, gain -> Verification; required for OUTPUT laws (a STATE law is
+        verified by its estimator's ``verify``)
+    """
+
+    name: str
+    signal: str
+    design: LawDesign
+    runtime: type
+    config_keys: tuple[str, ...] = ()
+    verify: Callable[[DesignProblem, np.ndarray], Verification] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class EstimatorEntry:
+    """A registered estimator (``design is None``: no estimator, output feedback only).
+
+    Attributes
+    ----------
+    name : str
+    artifact_keys : matrices stored in the design artifact (``estimator.matrices``)
+    design : problem, noise -> (matrices {key: array}, residuals {name: float})
+    build : (matrices, dt_s, x0) -> runtime estimator with ``update(t_s, y, u_prev) -> xhat``
+    verify : problem, state gain (m, 2r), matrices -> Verification of the loop through it
+    config_keys : keys of the ``estimator`` config section
+    """
+
+    name: str
+    artifact_keys: tuple[str, ...] = ()
+    design: Callable[[DesignProblem, Noise], "tuple[dict[str, np.ndarray], dict[str, float]]"] | None = None
+    build: Callable[[Mapping[str, np.ndarray], float, Any], Any] | None = None
+    verify: Callable[[DesignProblem, np.ndarray, Mapping[str, np.ndarray]], Verification] | None = None
+    config_keys: tuple[str, ...] = ()
+
+    @property
+    def provides_estimate(self) -> bool:
+        return self.design is not None
+
+
+_LAWS: dict[str, LawEntry] = {}
+_ESTIMATORS: dict[str, EstimatorEntry] = {}
+
+
+def register_law(entry: LawEntry) -> LawEntry:
+    """Add ``entry`` (DesignError if its name is taken or its signal/verify is invalid)."""
+    if entry.name in _LAWS:
+        raise DesignError(f"law registry: expected a new name, got {entry.name!r} (registered)")
+    if entry.signal not in _RUNTIME_BY_SIGNAL:
+        raise DesignError(f"law {entry.name!r} signal: expected {STATE!r} or {OUTPUT!r}, "
+                          f"got {entry.signal!r}")
+    if entry.signal == OUTPUT and entry.verify is None:
+        raise DesignError(f"law {entry.name!r} verify: expected a full-model verification for an "
+                          "output-feedback law, got None")
+    _LAWS[entry.name] = entry
+    return entry
+
+
+def register_estimator(entry: EstimatorEntry) -> EstimatorEntry:
+    """Add ``entry`` (DesignError if its name is taken)."""
+    if entry.name in _ESTIMATORS:
+        raise DesignError(f"estimator registry: expected a new name, got {entry.name!r} (registered)")
+    if entry.design is not None and (entry.build is None or entry.verify is None):
+        raise DesignError(f"estimator {entry.name!r}: expected build and verify with a design function")
+    _ESTIMATORS[entry.name] = entry
+    return entry
+
+
+def law(name: str, *, field: str = "method") -> LawEntry:
+    """The law ``name``; DesignError naming ``field`` and the registered names otherwise."""
+    try:
+        return _LAWS[name]
+    except (KeyError, TypeError):
+        raise DesignError(f"{field}: expected one of {law_names()}, got {name!r}") from None
+
+
+def estimator(name: str, *, field: str = "estimator") -> EstimatorEntry:
+    """The estimator ``name``; DesignError naming ``field`` and the registered names otherwise."""
+    try:
+        return _ESTIMATORS[name]
+    except (KeyError, TypeError):
+        raise DesignError(f"{field}: expected one of {estimator_names()}, got {name!r}") from None
+
+
+def law_names() -> tuple[str, ...]:
+    """Registered law names, in registration order."""
+    return tuple(_LAWS)
+
+
+def estimator_names() -> tuple[str, ...]:
+    """Registered estimator names (``"none"`` included), in registration order."""
+    return tuple(_ESTIMATORS)
+
+
+def law_config_keys() -> dict[str, tuple[str, ...]]:
+    """``{law: keys}`` of the ``controller`` config section, beyond the keys common to all."""
+    return {name: e.config_keys for name, e in _LAWS.items()}
+
+
+def estimator_config_keys() -> dict[str, tuple[str, ...]]:
+    """``{estimator: keys}`` of the ``estimator`` config section."""
+    return {name: e.config_keys for name, e in _ESTIMATORS.items()}
+
+
+def law_runtime(name: str, signal: str) -> type:
+    """Runtime class of law ``name`` stored with ``signal`` in a design artifact.
+
+    An artifact may hold laws the registry does not know (or with another signal kind
+    than the registered one): the signal kind decides for those.
+    """
+    entry = _LAWS.get(name)
+    if entry is not None and entry.signal == signal:
+        return entry.runtime
+    try:
+        return _RUNTIME_BY_SIGNAL[signal]
+    except KeyError:
+        raise DesignError(f"law {name!r} signal: expected {STATE!r} or {OUTPUT!r}, got {signal!r}") from None
+
+
+# --------------------------------------------------------------------------- built-in laws
+
+def _lqr(pb: DesignProblem):
+    o = pb.options
+    res = modal_lqr(pb.omega_rad_s, pb.B[pb.n_modes:], o["control_weight"], modes=pb.modes,
+                    damping_ratios=pb.modal_damping, Q=o["state_weight"])
+    return res.K_modal, {"lqr_care": res.reduced.residual}
+
+
+def _imsc(pb: DesignProblem):
+    omega = pb.omega_rad_s
+    zeta = np.diag(pb.modal_damping) / np.where(omega > 0, 2 * omega, 1.0)
+    res = imsc(omega, pb.B[pb.n_modes:], pb.options["control_weight"], modes=pb.modes,
+               damping_ratios=zeta)
+    return res.actuator_gain, {"imsc_force": res.force_residual}
+
+
+def _pole_placement(pb: DesignProblem):
+    poles = pb.options["poles"]
+    if poles is None:
+        raise DesignError(f"poles: expected {pb.idx_c.size} requested poles for pole_placement, got None")
+    res = place(pb.Ac, pb.Bc, poles)
+    return res.K, {"pole_error": res.relative_error}
+
+
+def _output_feedback(pb: DesignProblem):
+    gain = pb.options["output_gain"]
+    if gain is None:
+        raise DesignError(f"output_gain: expected an ({pb.B.shape[1]}, {pb.C.shape[0]}) gain for "
+                          "output_feedback, got None")
+    return output_feedback(pb.A, pb.B, pb.C, gain, D=pb.D).G, {}
+
+
+def _verify_output_feedback(pb: DesignProblem, gain: np.ndarray) -> Verification:
+    poles = output_feedback(pb.A, pb.B, pb.C, gain, D=pb.D).closed_loop_poles
+    return Verification(poles, poles[poles.real >= -pb.stability_tol],
+                        {"control": 0.0, "observation": 0.0, "least_stable_real": float(np.max(poles.real))},
+                        f"output feedback on the full {pb.n_modes}-mode model")
+
+
+register_law(LawEntry("lqr", STATE, _lqr, StateFeedbackLaw, ("state_weight", "control_weight")))
+register_law(LawEntry("imsc", STATE, _imsc, StateFeedbackLaw, ("control_weight",)))
+register_law(LawEntry("output_feedback", OUTPUT, _output_feedback, OutputFeedbackLaw, ("output_gain",),
+                      verify=_verify_output_feedback))
+register_law(LawEntry("pole_placement", STATE, _pole_placement, StateFeedbackLaw, ("poles",)))
+
+
+# --------------------------------------------------------------------------- built-in estimators
+
+def _kalman_bucy(pb: DesignProblem, nz: Noise):
+    kb = kalman_bucy(pb.Ac, pb.Cc, nz.Qw, nz.Rv, G=nz.G)
+    return ({"A": pb.Ac, "B": pb.Bc, "C": pb.Cc, "D": np.array(pb.D), "L": kb.L, "P": kb.P},
+            {"filter_care": kb.residual})
+
+
+def _verify_kalman_bucy(pb: DesignProblem, gain: np.ndarray, mats) -> Verification:
+    sp = spillover_analysis(pb.A, pb.B, pb.C, gain, mats["L"], pb.modes, stability_tol=pb.stability_tol)
+    return Verification(sp.closed_loop_poles, sp.unstable_poles,
+                        {"control": sp.control_spillover, "observation": sp.observation_spillover,
+                         "least_stable_real": sp.least_stable_pole.real},
+                        f"continuous controller + Kalman-Bucy observer on the full {pb.n_modes}-mode model")
+
+
+def _discrete_kalman(pb: DesignProblem, nz: Noise):
+    dk = discrete_kalman(pb.Ac, pb.Bc, pb.Cc, nz.Qw, nz.Rv, pb.dt_s, D=pb.D, G=nz.G)
+    return ({"Ad": dk.Ad, "Bd": dk.Bd, "C": pb.Cc, "D": np.array(pb.D), "K": dk.K, "P": dk.P_prior},
+            {"filter_dare": dk.residual})
+
+
+def _verify_discrete_kalman(pb: DesignProblem, gain: np.ndarray, mats) -> Verification:
+    dt = pb.dt_s
+    Ad, Bd = zoh_matrices(pb.A, pb.B, dt)
+    sp = sampled_spillover_analysis(Ad, Bd, pb.C, gain, mats["K"], pb.modes,
+                                    stability_tol=1.0 - math.exp(-pb.stability_tol * dt))
+    poles = np.log(sp.closed_loop_poles.astype(complex)) / dt
+    return Verification(poles, np.log(sp.unstable_poles.astype(complex)) / dt,
+                        {"control": sp.control_spillover, "observation": sp.observation_spillover,
+                         "least_stable_real": float(np.max(poles.real))},
+                        f"sampled controller + discrete Kalman filter on the full {pb.n_modes}-mode model "
+                        "(log z / dt)")
+
+
+_NOISE_KEYS = ("process_noise", "measurement_noise")
+register_estimator(EstimatorEntry(
+    "kalman_bucy", ("A", "B", "C", "D", "L", "P"), _kalman_bucy,
+    lambda m, dt_s, x0: KalmanBucyEstimator(m["A"], m["B"], m["C"], m["D"], m["L"], dt_s, x0=x0),
+    _verify_kalman_bucy, _NOISE_KEYS))
+register_estimator(EstimatorEntry(
+    "discrete_kalman", ("Ad", "Bd", "C", "D", "K", "P"), _discrete_kalman,
+    lambda m, dt_s, x0: DiscreteKalmanEstimator(m["Ad"], m["Bd"], m["C"], m["D"], m["K"], x0=x0),
+    _verify_discrete_kalman, _NOISE_KEYS))
+register_estimator(EstimatorEntry("none"))
+
+
+def build_estimator(design, *, x0=None):
+    """The runtime estimator described by ``design.estimator_kind`` / ``design.estimator``
+    (looked up in this registry).
+
+    Returns ``None`` for an estimator kind without an estimate (``"none"``: direct output
+    feedback only).
+    """
+    entry = estimator(design.estimator_kind, field="design estimator_kind")
+    if entry.build is None:
+        return None
+    return entry.build(design.estimator, design.dt_s, x0)
+
+
+def build_law(design, name: str | None = None):
+    """The control law ``name`` of ``design`` (its ``default_law`` when None); its runtime
+    class is the registered one (:func:`law_runtime`)."""
+    name = design.default_law if name is None else name
+    if name not in design.gains:
+        raise DesignError(f"law name: expected one of {sorted(design.gains)}, got {name!r}")
+    sat = None if design.input_limits is None else Saturation(design.input_limits)
+    cls = law_runtime(name, design.law_signals[name])
+    return cls(design.gains[name], name=name, saturation=sat)

@@ -1,0 +1,209 @@
+"""One architecture above the core: each central idea is written once (checked on the source).
+
+* Scenario -> Design: one function joins ``core.scenario.design_arguments`` and
+  ``control.design.design_from_model`` (``core.control.from_scenario.design_for_scenario``).
+* The per-sample estimator + law + saturation step: one class
+  (``core.sim.controller_runtime.ControllerRuntime``), used by the offline closed loop,
+  ``bag rerun`` and the estimator / controller nodes; nobody else builds the runtime
+  objects to step them.
+* The names of the estimators and laws: only ``core.control.registry`` compares a value
+  against them (``Compare`` / ``match`` nodes with a registered name as a string literal).
+
+Everything is read with ``ast`` (nothing is imported but the registry, for the names).
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from structctl_ros.core.control import registry
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGE = REPO / "structctl_ros"
+REGISTRY = "structctl_ros/core/control/registry.py"
+RUNTIME_HOME = "structctl_ros/core/sim/controller_runtime.py"
+# the loops that step a design sample by sample: all through ControllerRuntime
+STEPPERS = ("structctl_ros/core/sim/closed_loop.py", "structctl_ros/bag/rerun.py",
+            "structctl_ros/nodes/estimator.py", "structctl_ros/nodes/controller.py")
+# builds the runtime objects only to read their matrices (the sampled loop's poles), never steps them
+RUNTIME_READERS = {"structctl_ros/core/control/sampled_verification.py"}
+# modules outside this refactor that still compare against registered names; the list may
+# only shrink (each entry: move the decision into a registry entry)
+NAME_COMPARISONS_ELSEWHERE = {"structctl_ros/core/control/classical.py",
+                              "structctl_ros/core/control/sampled_verification.py",
+                              "structctl_ros/nodes/supervisor.py"}
+
+
+def _modules(root: Path = PACKAGE):
+    for path in sorted(root.rglob("*.py")):
+        yield path.relative_to(REPO).as_posix(), ast.parse(path.read_text(encoding="utf-8"), str(path))
+
+
+def _called_names(node: ast.AST) -> set[str]:
+    out = set()
+    for sub in ast.walk(node):
+        if isinstance(sub, ast.Call):
+            f = sub.func
+            out.add(f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else "")
+    return out
+
+
+def _functions(tree: ast.AST):
+    return [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
+
+
+def test_one_scenario_to_design_function():
+    joiners, named = [], []
+    for rel, tree in _modules():
+        for fn in _functions(tree):
+            if {"design_arguments", "design_from_model"} <= _called_names(fn):
+                joiners.append(f"{rel}:{fn.name}")
+            if fn.name in ("design_for_scenario", "design_for"):
+                named.append(f"{rel}:{fn.name}")
+    want = ["structctl_ros/core/control/from_scenario.py:design_for_scenario"]
+    assert joiners == want, joiners
+    assert named == want, named
+
+
+def test_one_per_sample_step_class():
+    classes, builders = [], []
+    for rel, tree in _modules():
+        classes += [f"{rel}:{n.name}" for n in ast.walk(tree)
+                    if isinstance(n, ast.ClassDef) and n.name == "ControllerRuntime"]
+        if rel != "structctl_ros/core/control/runtime.py" and \
+                _called_names(tree) & {"build_estimator", "build_law"}:
+            builders.append(rel)
+    assert classes == [f"{RUNTIME_HOME}:ControllerRuntime"], classes
+    assert set(builders) - RUNTIME_READERS == {RUNTIME_HOME}, builders
+    for rel in STEPPERS:
+        tree = ast.parse((REPO / rel).read_text(encoding="utf-8"))
+        names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+        imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
+        assert "ControllerRuntime" in names and "ControllerRuntime" in imported, f"{rel} does not use it"
+        # its own saturation or estimator/law construction would be a second step
+        assert not _called_names(tree) & {"Saturation", "build_estimator", "build_law"}, rel
+
+
+def _registered_names() -> set[str]:
+    # "none" is the "absent" sentinel of every section (damping, disturbance, ...), not a method
+    return (set(registry.law_names()) | set(registry.estimator_names())) - {"none"}
+
+
+def _name_comparisons(tree: ast.AST, names: set[str]) -> list[int]:
+    """Lines of ``Compare`` / ``match`` nodes with a registered name as a string literal."""
+    def literals(node):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str):
+            yield node.value
+        elif isinstance(node, (ast.Tuple, ast.List, ast.Set)):
+            for elt in node.elts:
+                yield from literals(elt)
+
+    lines = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Compare):
+            if any(v in names for side in (node.left, *node.comparators) for v in literals(side)):
+                lines.append(node.lineno)
+        elif isinstance(node, ast.MatchValue) and any(v in names for v in literals(node.value)):
+            lines.append(node.value.lineno)
+    return sorted(lines)
+
+
+def test_the_name_detector_finds_if_elif_chains_and_nothing_else():
+    names = _registered_names()
+    chain = ast.parse('if m == "lqr":\n    pass\nelif m in ("imsc", "x"):\n    pass\n'
+                      'elif "kalman_bucy" != kind:\n    pass\n'
+                      'match m:\n    case "pole_placement":\n        pass\n')
+    assert _name_comparisons(chain, names) == [1, 3, 5, 8]
+    harmless = ast.parse('if law.signal == "state" or kind != "none":\n    pass\nx = {"lqr": 1}["lqr"]\n')
+    assert _name_comparisons(harmless, names) == []
+
+
+def test_only_the_registry_compares_method_names():
+    names = _registered_names()
+    assert {"lqr", "imsc", "output_feedback", "pole_placement", "kalman_bucy", "discrete_kalman"} <= names
+    found = {rel: lines for rel, tree in _modules() if rel != REGISTRY
+             for lines in [_name_comparisons(tree, names)] if lines}
+    unexpected = {rel: lines for rel, lines in found.items() if rel not in NAME_COMPARISONS_ELSEWHERE}
+    assert not unexpected, f"compare against registered names outside {REGISTRY}: {unexpected}"
+
+
+@pytest.mark.parametrize("rel", sorted(NAME_COMPARISONS_ELSEWHERE))
+def test_listed_exceptions_exist(rel):
+    assert (REPO / rel).is_file(), f"{rel} is gone: remove it from NAME_COMPARISONS_ELSEWHERE"
+
+
+# --------------------------------------------------------------------------- config <-> registry
+
+def test_config_schema_offers_exactly_the_registered_methods():
+    """Until the schema is built from the registry, the two lists must agree key for key
+    (each law: the keys common to all laws, then its registered ones)."""
+    from structctl_ros.core.config import CONTROLLER_METHODS, ESTIMATOR_METHODS
+
+    assert set(CONTROLLER_METHODS) == {"none", *registry.law_names()}
+    common = set()
+    for name, keys in registry.law_config_keys().items():
+        accepted = CONTROLLER_METHODS[name]
+        assert accepted[len(accepted) - len(keys):] == keys, name
+        common.add(accepted[:len(accepted) - len(keys)])
+    assert len(common) == 1, common
+    assert dict(ESTIMATOR_METHODS) == registry.estimator_config_keys()
+
+
+# --------------------------------------------------------------------------- design <-> scenario
+
+TWO_MASS = REPO / "config" / "two_mass.yaml"
+TEN_STORY = REPO / "config" / "ten_story_el_centro.yaml"
+
+
+@pytest.fixture(scope="module")
+def two_mass():
+    from structctl_ros.core.scenario import load_scenario
+    from structctl_ros.core.control.from_scenario import design_for_scenario
+
+    scenario = load_scenario(TWO_MASS)
+    return scenario, design_for_scenario(scenario)
+
+
+def test_check_compatible_names_the_first_mismatching_field(two_mass):
+    import dataclasses
+
+    from structctl_ros.core.control.artifact import check_compatible
+    from structctl_ros.core.errors import ConfigError
+
+    scenario, design = two_mass
+    check_compatible(design, scenario)   # made from it: fits
+    edits = [({"config_sha256": "0" * 64}, "config_sha256", "was made for config sha256 000000000000"),
+             ({"config_sha256": "", "dt_s": 2 * scenario.dt_s}, "dt_s", f"{2 * scenario.dt_s:g} s"),
+             ({"config_sha256": "", "output_names": design.output_names[::-1]}, "names.outputs",
+              str(list(design.output_names[::-1]))),
+             ({"config_sha256": "", "input_names": ("other",)}, "names.inputs", "['other']"),
+             ({"config_sha256": "", "state_names": design.state_names[::-1]}, "names.states",
+              str(list(design.state_names))),
+             ({"config_sha256": "", "modes": design.modes + scenario.structure.n_dof}, "reduction.modes",
+              f"below the structure's {scenario.structure.n_dof} DOFs")]
+    for change, field, detail in edits:
+        with pytest.raises(ConfigError) as info:
+            check_compatible(dataclasses.replace(design, **change), scenario)
+        assert info.value.field == field and info.value.source == "design", (change, str(info.value))
+        assert detail in info.value.problem, (change, str(info.value))
+    with pytest.raises(ConfigError) as info:
+        check_compatible(dataclasses.replace(design, dt_s=2 * scenario.dt_s), scenario,
+                         report_as="--design", source="argument", label="design 'x.json'")
+    assert str(info.value).startswith("argument '--design': design 'x.json' dt_s: expected the config's ")
+
+
+def test_run_with_the_design_of_another_config_fails_before_any_process(two_mass, tmp_path, capsys):
+    from structctl_ros import cli
+    from structctl_ros.core.control.artifact import save_design
+
+    _, design = two_mass
+    other = save_design(design, tmp_path / "two_mass_design.json")
+    run_dir = tmp_path / "run"
+    code = cli.main(["run", str(TEN_STORY), "--design", str(other), "--run-dir", str(run_dir)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "argument '--design'" in err and "was made for config sha256" in err, err
+    assert not (run_dir / "params.yaml").exists()   # nothing was started
+    assert not [p for p in run_dir.iterdir() if p.suffix == ".log"]
