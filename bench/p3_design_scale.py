@@ -66,7 +66,7 @@ BASELINE_METHODS = ("scipy", "slycot")
 
 def rayleigh_coefficients() -> tuple[float, float]:
     """Rayleigh (alpha, beta) from the analytic cantilever frequencies of modes 1, 2."""
-    from structctl_ros.core.damping import rayleigh_coefficients_for
+    from structctl_ros.core.model.damping import rayleigh_coefficients_for
 
     c = math.sqrt(BEAM["EI_n_m2"] / (BEAM["rho_A_kg_m"] * BEAM["length_m"] ** 4))
     w1, w2 = (bl ** 2 * c for bl in CANTILEVER_BETA_L)
@@ -87,8 +87,8 @@ def plant(n_el: int, n_actuators: int = 2):
     model : StructuralModel; actuators : list of Actuator; sensors : list of Sensor;
     rayleigh : (alpha, beta)
     """
-    from structctl_ros.core import damping, io
-    from structctl_ros.core.fem import beam_model
+    from structctl_ros.core.model import channels as io, damping
+    from structctl_ros.core.model.fem import beam_model
 
     L = BEAM["length_m"]
     alpha, beta = rayleigh_coefficients()
@@ -119,8 +119,8 @@ def our_design(model, acts, sens, rayleigh, r: int, method: str) -> dict:
     from structctl_ros.core.control.lqr import closed_loop_check, modal_lqr
     from structctl_ros.core.control.modal_control import imsc
     from structctl_ros.core.errors import DesignError
-    from structctl_ros.core.modal import modal_analysis
-    from structctl_ros.core.statespace import modal_state_space
+    from structctl_ros.core.model.modal import modal_analysis
+    from structctl_ros.core.model.statespace import modal_state_space
 
     nv = verification_modes(model.n_dof)
     basis = modal_analysis(model, n_modes=nv)
@@ -158,7 +158,7 @@ def physical_gain(model, basis, K_modal, r: int) -> np.ndarray:
 
 def physical_max_re(model, acts, sens, K_phys) -> float:
     """``max Re eig(A - B K_phys)`` of the physical closed loop (2n states, dense)."""
-    from structctl_ros.core.statespace import physical_state_space
+    from structctl_ros.core.model.statespace import physical_state_space
 
     ss = physical_state_space(model, acts, sens)
     return float(np.max(np.linalg.eigvals(ss.A - ss.B @ K_phys).real))
@@ -168,8 +168,8 @@ def physical_max_re(model, acts, sens, K_phys) -> float:
 
 def _physical_problem(n_el: int, n_act: int, r: int, method: str):
     """Physical (A, B), the same-cost (Q, R) and the plant pieces."""
-    from structctl_ros.core.modal import modal_analysis
-    from structctl_ros.core.statespace import physical_state_space
+    from structctl_ros.core.model.modal import modal_analysis
+    from structctl_ros.core.model.statespace import physical_state_space
 
     model, acts, sens, _ = plant(n_el, n_act)
     ss = physical_state_space(model, acts, sens)

@@ -54,10 +54,10 @@ def modal_model(r: int):
     """Modal state space of the ``r``-element beam truncated to ``r`` modes (2r states),
     uniform ``ZETA`` modal damping (Rayleigh damping would make the high modes so stiff,
     ``zeta w dt ~ 1e4``, that the Van Loan exponential in :func:`discrete_kalman` overflows)."""
-    from structctl_ros.core import damping, io
-    from structctl_ros.core.fem import beam_model
-    from structctl_ros.core.modal import modal_analysis
-    from structctl_ros.core.statespace import modal_state_space
+    from structctl_ros.core.model import channels as io, damping
+    from structctl_ros.core.model.fem import beam_model
+    from structctl_ros.core.model.modal import modal_analysis
+    from structctl_ros.core.model.statespace import modal_state_space
 
     model = beam_model(n_elements=r, **BEAM)
     basis = modal_analysis(model, n_modes=r)
@@ -74,7 +74,7 @@ def modal_model(r: int):
 def filter_matrices(ss) -> dict:
     """``Ad, Bd, C, D, K, Qd, Rd, P`` of the steady-state filter (see the module docstring)."""
     from structctl_ros.core.control.kalman import discrete_kalman
-    from structctl_ros.core.discretize import zoh_matrices
+    from structctl_ros.core.model.discretize import zoh_matrices
 
     n = ss.n_states
     r = n // 2

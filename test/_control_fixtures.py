@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from structctl_ros.core.damping import modal_damping
-from structctl_ros.core.fem import beam_model
-from structctl_ros.core.io import actuator_at_point, sensor_at_point
-from structctl_ros.core.modal import modal_analysis
-from structctl_ros.core.statespace import modal_state_space, physical_state_space
+from structctl_ros.core.model.damping import modal_damping
+from structctl_ros.core.model.fem import beam_model
+from structctl_ros.core.model.channels import actuator_at_point, sensor_at_point
+from structctl_ros.core.model.modal import modal_analysis
+from structctl_ros.core.model.statespace import modal_state_space, physical_state_space
 
 
 def damped_beam(n_elements, *, zeta, left="clamped", right="free", n_modes=None):

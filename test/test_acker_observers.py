@@ -10,7 +10,7 @@ from structctl_ros.core.control.observer import (ReducedOrderEstimator, discrete
                                                  luenberger_estimator, observer_poles_from_controller,
                                                  reduced_order_observer)
 from structctl_ros.core.control.pole_placement import AckermannResult, acker, place
-from structctl_ros.core.discretize import zoh_matrices
+from structctl_ros.core.model.discretize import zoh_matrices
 from structctl_ros.core.errors import DesignError
 
 

@@ -8,13 +8,13 @@ from structctl_ros.core.control.lqr import lqr
 from structctl_ros.core.control.results import pole_frequency_damping
 from structctl_ros.core.control.sampled_verification import output_feedback_controller, verify_controller
 from structctl_ros.core.errors import ConfigError
-from structctl_ros.core.io import Actuator, actuator_at_dof, sensor_at_dof, uniform_ground_input
-from structctl_ros.core.lumped import shear_building, spring_mass_chain
-from structctl_ros.core.modal import modal_analysis
+from structctl_ros.core.model.channels import Actuator, actuator_at_dof, sensor_at_dof, uniform_ground_input
+from structctl_ros.core.model.lumped import shear_building, spring_mass_chain
+from structctl_ros.core.model.modal import modal_analysis
 from structctl_ros.core.model.actuators import (ActiveMassDriver, FirstOrderActuator, HydraulicActuator,
                                                 SecondOrderActuator, augment_with_actuators)
-from structctl_ros.core.statespace import StateSpaceModel, modal_state_space, physical_state_space
-from structctl_ros.core.structure import StructuralModel
+from structctl_ros.core.model.statespace import StateSpaceModel, modal_state_space, physical_state_space
+from structctl_ros.core.model.structure import StructuralModel
 
 MASS, STIFF, DAMP = 1000.0, 1e6, 1e3
 

@@ -4,16 +4,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from structctl_ros.core import io
-from structctl_ros.core.analysis import (controllability_gramian, controllability_rank, modal_controllability,
+from structctl_ros.core.model import channels as io
+from structctl_ros.core.model.analysis import (controllability_gramian, controllability_rank, modal_controllability,
                                          modal_observability, observability_gramian, observability_rank)
-from structctl_ros.core.damping import rayleigh_damping
-from structctl_ros.core.discretize import discretize_zoh
+from structctl_ros.core.model.damping import rayleigh_damping
+from structctl_ros.core.model.discretize import discretize_zoh
 from structctl_ros.core.errors import ConfigError, ModelError
-from structctl_ros.core.fem import beam_model
-from structctl_ros.core.lumped import shear_building
-from structctl_ros.core.modal import modal_analysis
-from structctl_ros.core.statespace import modal_state_space, physical_state_space
+from structctl_ros.core.model.fem import beam_model
+from structctl_ros.core.model.lumped import shear_building
+from structctl_ros.core.model.modal import modal_analysis
+from structctl_ros.core.model.statespace import modal_state_space, physical_state_space
 
 
 @pytest.fixture(scope="module")

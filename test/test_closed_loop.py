@@ -130,7 +130,7 @@ def test_lqr_with_kalman_bucy_reduces_response_of_ten_story_building():
 
 def design_to_physical(sc, design) -> np.ndarray:
     """(n_dof, ns_design) map from the design state to physical displacements."""
-    from structctl_ros.core.modal import modal_analysis
+    from structctl_ros.core.model.modal import modal_analysis
     basis = modal_analysis(sc.structure, n_modes=design.design_to_model.shape[0] // 2)
     N = basis.shapes.shape[1]
     return basis.shapes @ design.design_to_model[:N]

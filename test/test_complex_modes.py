@@ -8,11 +8,11 @@ import scipy.linalg as sla
 from structctl_ros.core.control.complex_modal_control import (complex_imsc, complex_imsc_gains,
                                                               complex_modal_lqr)
 from structctl_ros.core.control.lqr import lqr
-from structctl_ros.core.damping import rayleigh_damping
+from structctl_ros.core.model.damping import rayleigh_damping
 from structctl_ros.core.errors import ModelError
-from structctl_ros.core.fem import beam_model
-from structctl_ros.core.lumped import spring_mass_chain
-from structctl_ros.core.modal import modal_analysis
+from structctl_ros.core.model.fem import beam_model
+from structctl_ros.core.model.lumped import spring_mass_chain
+from structctl_ros.core.model.modal import modal_analysis
 from structctl_ros.core.model.complex_modes import (complex_modes, modal_quadratic_forms,
                                                     real_modal_form, symmetric_first_order_form)
 

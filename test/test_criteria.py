@@ -14,7 +14,7 @@ import pytest
 
 from structctl_ros.core.errors import ConfigError
 from structctl_ros.core.evaluation import criteria as cr
-from structctl_ros.core.lumped import shear_building
+from structctl_ros.core.model.lumped import shear_building
 
 G = 9.80665
 M1, M2 = 2000.0, 1500.0

@@ -12,11 +12,11 @@ from structctl_ros.core.control.delay import (augment_held_input, delay_aware_lq
 from structctl_ros.core.control.lqr import dlqr
 from structctl_ros.core.control.sampled_verification import (output_feedback_controller, sampled_loop,
                                                              verify_controller)
-from structctl_ros.core.discretize import zoh_matrices
+from structctl_ros.core.model.discretize import zoh_matrices
 from structctl_ros.core.errors import DesignError
-from structctl_ros.core.io import actuator_at_dof
-from structctl_ros.core.lumped import shear_building
-from structctl_ros.core.statespace import StateSpaceModel, physical_state_space
+from structctl_ros.core.model.channels import actuator_at_dof
+from structctl_ros.core.model.lumped import shear_building
+from structctl_ros.core.model.statespace import StateSpaceModel, physical_state_space
 
 
 def scalar_plant(lam: float, beta: float = 1.0) -> StateSpaceModel:

@@ -6,14 +6,14 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
-from structctl_ros.core import io
-from structctl_ros.core.damping import rayleigh_damping
-from structctl_ros.core.discretize import (discretize_noise_van_loan, discretize_zoh, transition_matrix)
+from structctl_ros.core.model import channels as io
+from structctl_ros.core.model.damping import rayleigh_damping
+from structctl_ros.core.model.discretize import (discretize_noise_van_loan, discretize_zoh, transition_matrix)
 from structctl_ros.core.errors import ConfigError, SimulationError
-from structctl_ros.core.lumped import shear_building, spring_mass_chain
-from structctl_ros.core.modal import modal_analysis
+from structctl_ros.core.model.lumped import shear_building, spring_mass_chain
+from structctl_ros.core.model.modal import modal_analysis
 from structctl_ros.core.sim.plants import DiscretePlant, simulate_open_loop
-from structctl_ros.core.statespace import modal_state_space, physical_state_space
+from structctl_ros.core.model.statespace import modal_state_space, physical_state_space
 
 DT = 0.02
 N = 60
@@ -196,11 +196,11 @@ def test_van_loan_survives_stiff_heavily_damped_modes():
 
 def test_plant_steps_decoupled_modes_per_mode_exactly_like_the_dense_product():
     """A 100-mode beam (200 states): the O(ns) per-mode update equals Ad @ x + Bd u + Ed w."""
-    from structctl_ros.core.damping import modal_damping
-    from structctl_ros.core.fem import beam_model
-    from structctl_ros.core.modal import modal_analysis
+    from structctl_ros.core.model.damping import modal_damping
+    from structctl_ros.core.model.fem import beam_model
+    from structctl_ros.core.model.modal import modal_analysis
     from structctl_ros.core.sim.plants import DiscretePlant
-    from structctl_ros.core.statespace import modal_state_space
+    from structctl_ros.core.model.statespace import modal_state_space
 
     beam = beam_model(length_m=2.0, n_elements=60, EI_n_m2=50.0, rho_A_kg_m=1.5)
     beam = modal_damping(beam, 0.02)

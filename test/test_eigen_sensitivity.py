@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg
 
 from structctl_ros.core.errors import ConfigError, ModelError
-from structctl_ros.core.lumped import shear_building
+from structctl_ros.core.model.lumped import shear_building
 from structctl_ros.core.model import sensitivity as sens
 
 MASSES = np.array([3.0e3, 2.6e3, 2.4e3, 2.0e3])

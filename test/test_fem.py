@@ -4,8 +4,8 @@ import pytest
 from scipy.optimize import brentq
 
 from structctl_ros.core.errors import ConfigError, ModelError, StructCtlError
-from structctl_ros.core.fem import beam_model, beam_point_slope_row, rod_model
-from structctl_ros.core.modal import modal_analysis
+from structctl_ros.core.model.fem import beam_model, beam_point_slope_row, rod_model
+from structctl_ros.core.model.modal import modal_analysis
 
 L, EI, RHOA = 1.7, 2.3, 0.9
 

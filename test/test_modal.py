@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from structctl_ros.core.errors import ConfigError
-from structctl_ros.core.fem import beam_model
-from structctl_ros.core.lumped import lumped_model, shear_building
-from structctl_ros.core.modal import modal_analysis, participation_factors, truncate
+from structctl_ros.core.model.fem import beam_model
+from structctl_ros.core.model.lumped import lumped_model, shear_building
+from structctl_ros.core.model.modal import modal_analysis, participation_factors, truncate
 
 
 def _beam(n, **kw):

@@ -8,8 +8,8 @@ from structctl_ros.core.control.modal_control import modal_filter_matrix
 from structctl_ros.core.control.modal_filter import (interpolation_operator, sensor_array_filter,
                                                      sensor_shapes)
 from structctl_ros.core.errors import DesignError
-from structctl_ros.core.fem import beam_model, rod_model
-from structctl_ros.core.modal import modal_analysis
+from structctl_ros.core.model.fem import beam_model, rod_model
+from structctl_ros.core.model.modal import modal_analysis
 
 MODELLED = np.arange(5)
 

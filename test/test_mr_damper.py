@@ -12,7 +12,7 @@ import scipy.signal
 from structctl_ros.core.devices import mr_damper as mr
 from structctl_ros.core.devices import tmd
 from structctl_ros.core.errors import ConfigError
-from structctl_ros.core.lumped import shear_building
+from structctl_ros.core.model.lumped import shear_building
 
 FREQ_HZ, AMP_M = 2.5, 0.015   # Dyke et al. (1996) test input: 2.5 Hz, 1.5 cm sinusoid
 

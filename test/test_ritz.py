@@ -4,9 +4,9 @@ import pytest
 from scipy.optimize import brentq
 
 from structctl_ros.core.errors import ConfigError
-from structctl_ros.core.fem import beam_model
-from structctl_ros.core.modal import modal_analysis
-from structctl_ros.core.ritz import rayleigh_ritz_beam
+from structctl_ros.core.model.fem import beam_model
+from structctl_ros.core.model.modal import modal_analysis
+from structctl_ros.core.model.ritz import rayleigh_ritz_beam
 
 L, EI, RHOA = 1.3, 4.0, 2.5
 SCALE = np.sqrt(EI / (RHOA * L**4))

@@ -13,13 +13,13 @@ from structctl_ros.core.control.sampled_verification import (SampledController, 
                                                              output_feedback_controller, sampled_loop,
                                                              verify_controller, verify_sampled)
 from structctl_ros.core.control.spillover import sampled_spillover_analysis
-from structctl_ros.core.damping import modal_damping
-from structctl_ros.core.discretize import zoh_matrices
+from structctl_ros.core.model.damping import modal_damping
+from structctl_ros.core.model.discretize import zoh_matrices
 from structctl_ros.core.errors import DesignError
-from structctl_ros.core.io import actuator_at_dof, sensor_at_dof
-from structctl_ros.core.lumped import shear_building
-from structctl_ros.core.modal import modal_analysis
-from structctl_ros.core.statespace import modal_state_space
+from structctl_ros.core.model.channels import actuator_at_dof, sensor_at_dof
+from structctl_ros.core.model.lumped import shear_building
+from structctl_ros.core.model.modal import modal_analysis
+from structctl_ros.core.model.statespace import modal_state_space
 
 DT = 1e-3
 

@@ -40,7 +40,7 @@ def test_two_mass_frequencies_are_roots_of_characteristic_polynomial():
     # det(K - w^2 M) = m1 m2 w^4 - (m1 k2 + m2 (k1 + k2)) w^2 + k1 k2
     w2 = np.sort(np.roots([m1 * m2, -(m1 * k2 + m2 * (k1 + k2)), k1 * k2]).real)
     scenario = load_scenario(CONFIG_DIR / "two_mass.yaml")
-    from structctl_ros.core.modal import modal_analysis
+    from structctl_ros.core.model.modal import modal_analysis
     basis = modal_analysis(scenario.structure)
     np.testing.assert_allclose(basis.frequencies_rad_s, np.sqrt(w2), rtol=1e-10)
     # m1 = 2m, m2 = m, k1 = 2k, k2 = k: 2 m^2 w^4 - 5 m k w^2 + 2 k^2 = 0 -> w^2 = (k/m) {1/2, 2}
@@ -58,7 +58,7 @@ def test_yang_8_story_units_and_first_frequency():
     np.testing.assert_allclose(np.diag(M), m)
     np.testing.assert_allclose(K[0, :2], [2 * k, -k])
     np.testing.assert_allclose(C[0, :2], [2 * c, -c])
-    from structctl_ros.core.modal import modal_analysis
+    from structctl_ros.core.model.modal import modal_analysis
     omega = modal_analysis(scenario.structure).frequencies_rad_s
     j = np.arange(1, n + 1)
     closed = 2 * np.sqrt(k / m) * np.sin((2 * j - 1) * np.pi / (2 * (2 * n + 1)))
@@ -68,7 +68,7 @@ def test_yang_8_story_units_and_first_frequency():
 
 def test_ten_story_realistic_numbers():
     scenario = load_scenario(CONFIG_DIR / "ten_story_el_centro.yaml")
-    from structctl_ros.core.modal import modal_analysis
+    from structctl_ros.core.model.modal import modal_analysis
     basis = modal_analysis(scenario.structure)
     assert 0.5 < basis.frequencies_hz[0] < 2.0
     np.testing.assert_allclose(basis.damping_ratios, 0.02, rtol=1e-8)

@@ -4,13 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from structctl_ros.core import io
-from structctl_ros.core.damping import rayleigh_damping
+from structctl_ros.core.model import channels as io
+from structctl_ros.core.model.damping import rayleigh_damping
 from structctl_ros.core.errors import ConfigError, ModelError, StructCtlError
-from structctl_ros.core.fem import beam_model
-from structctl_ros.core.lumped import shear_building
-from structctl_ros.core.modal import modal_analysis
-from structctl_ros.core.statespace import modal_state_space, physical_state_space
+from structctl_ros.core.model.fem import beam_model
+from structctl_ros.core.model.lumped import shear_building
+from structctl_ros.core.model.modal import modal_analysis
+from structctl_ros.core.model.statespace import modal_state_space, physical_state_space
 
 RNG = np.random.default_rng(7)
 

@@ -3,13 +3,13 @@ import numpy as np
 import pytest
 import scipy.sparse
 
-from structctl_ros.core.damping import (explicit_damping, modal_damping, rayleigh_coefficients_for,
+from structctl_ros.core.model.damping import (explicit_damping, modal_damping, rayleigh_coefficients_for,
                                         rayleigh_damping, rayleigh_ratio)
 from structctl_ros.core.errors import ConfigError, ModelError
-from structctl_ros.core.fem import beam_model
-from structctl_ros.core.lumped import lumped_model, shear_building, spring_mass_chain
-from structctl_ros.core.modal import modal_analysis
-from structctl_ros.core.structure import StructuralModel
+from structctl_ros.core.model.fem import beam_model
+from structctl_ros.core.model.lumped import lumped_model, shear_building, spring_mass_chain
+from structctl_ros.core.model.modal import modal_analysis
+from structctl_ros.core.model.structure import StructuralModel
 
 M2 = np.diag([2.0, 1.0])
 K2 = np.array([[3.0, -1.0], [-1.0, 1.0]])

@@ -6,8 +6,8 @@ import pytest
 from scipy.optimize import brentq
 
 from structctl_ros.core.errors import ConfigError, ModelError
-from structctl_ros.core.fem import beam_element_matrices, beam_model
-from structctl_ros.core.modal import modal_analysis
+from structctl_ros.core.model.fem import beam_element_matrices, beam_model
+from structctl_ros.core.model.modal import modal_analysis
 from structctl_ros.core.model import substructure as cb
 
 L, EI, RHOA, NE = 2.0, 3.5, 1.2, 8    # NE elements per substructure

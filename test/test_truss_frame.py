@@ -6,8 +6,8 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 
 from structctl_ros.core.errors import ConfigError, ModelError
-from structctl_ros.core.fem import beam_element_matrices
-from structctl_ros.core.modal import modal_analysis
+from structctl_ros.core.model.fem import beam_element_matrices
+from structctl_ros.core.model.modal import modal_analysis
 from structctl_ros.core.model.frame import (building_frame, frame2d_model, frame3d_model,
                                             timoshenko_element_matrices)
 from structctl_ros.core.model.rigid_body import rigid_body_modes, split_rigid_modes

@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 import scipy.linalg
 
-from .discretize import discretize_noise_van_loan, transition_matrix
+from .model.discretize import discretize_noise_van_loan, transition_matrix
 from .errors import ConfigError, StructCtlError, describe
 
 __all__ = ["GroundMotion", "read_at2", "builtin", "list_builtins", "kanai_tajimi", "clough_penzien",

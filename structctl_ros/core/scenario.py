@@ -10,8 +10,8 @@ Building order: structure -> damping -> actuators / sensors -> state space
 ``w`` (n_steps, nw) and sensor noise ``v`` (n_steps, p).
 
 Disturbance columns (E, F): ground-motion entries first (``E = [0; -r]`` through
-:func:`~structctl_ros.core.io.uniform_ground_input`, in m/s^2), then force entries in
-config order (point forces in N built as :class:`~structctl_ros.core.io.Actuator`
+:func:`~structctl_ros.core.model.channels.uniform_ground_input`, in m/s^2), then force entries in
+config order (point forces in N built as :class:`~structctl_ros.core.model.channels.Actuator`
 influence vectors and passed as ``disturbances=`` to the state-space builders, so
 ``E = [0; M^-1 d]``). ``w_k`` is held (ZOH) over ``[t_k, t_{k+1})``, ``t_k = k dt_s``.
 
@@ -30,7 +30,7 @@ from typing import Mapping
 
 import numpy as np
 
-from . import discretize, modal, statespace
+from .model import discretize, modal, statespace
 from .config import check_memory, config_sha256, load_config, validate_config
 from .config.schema import index
 from .config.sections import MAX_VERIFY_MODES

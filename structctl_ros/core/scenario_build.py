@@ -12,7 +12,8 @@ from typing import Iterator, Mapping
 
 import numpy as np
 
-from . import damping, fem, ground_motion, io, lumped, modal
+from .model import damping, fem, channels as io, lumped, modal
+from . import ground_motion
 from .config.schema import index, join
 from .errors import ConfigError, StructCtlError
 

@@ -9,7 +9,7 @@ from typing import Mapping
 
 import numpy as np
 
-from . import io
+from .model import channels as io
 from .config import config_sha256, lagrangian_model_keys
 from .errors import SimulationError
 from .scenario_build import config_field

@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 from ..errors import ConfigError, describe
 from ..ground_motion import list_builtins
-from ..io import SENSOR_KINDS
+from ..model.channels import SENSOR_KINDS
 from .schema import (REQUIRED, Flag, ListOf, Matrix, Number, NumberArray, NumberOrList, OneOrMany, Record, Spec,
                      Tagged, Text, join)
 

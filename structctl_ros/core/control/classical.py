@@ -202,7 +202,7 @@ def design_loop(design, plant, *, law: str | None = None) -> LoopTransfer:
     if design.estimator_kind == "kalman_bucy":
         return _observer_loop(A, B, C, D, gain, est["L"], est["A"], est["B"], est["C"], names)
     if design.estimator_kind == "discrete_kalman":
-        from ..discretize import zoh_matrices
+        from ..model.discretize import zoh_matrices
 
         Ad, Bd = zoh_matrices(A, B, design.dt_s)
         return _sampled_observer_loop(Ad, Bd, C, D, gain, est["K"], est["Ad"], est["Bd"], est["C"],

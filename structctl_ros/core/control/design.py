@@ -1,7 +1,7 @@
 """The design: everything the runtime needs, with its diagnostics.
 
 :func:`design_from_model` designs the controller(s) and estimator on the reduced modal
-model of the controlled modes of a modal :class:`~structctl_ros.core.statespace.StateSpaceModel`
+model of the controlled modes of a modal :class:`~structctl_ros.core.model.statespace.StateSpaceModel`
 and verifies the closed loop (controller + estimator) on the full modal model it is
 given (all of its modes: pass as many modes as the verification should include). The
 laws and estimators are looked up by name in :mod:`.registry`; the JSON artifact is

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog
 
-from ..discretize import zoh_matrices
+from ..model.discretize import zoh_matrices
 from ..errors import DesignError
 from . import _checks as chk
 from .runtime import Saturation

@@ -20,7 +20,7 @@ from scipy.integrate import solve_ivp
 
 from ..errors import DesignError, describe
 from . import _checks as chk
-from ..discretize import discretize_noise_van_loan, zoh_matrices
+from ..model.discretize import discretize_noise_van_loan, zoh_matrices
 from .lqr import closed_loop_check
 from .results import DiscreteKalmanResult, KalmanBucyResult
 

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline, make_interp_spline
 
 from ..errors import DesignError
-from ..fem import LineInterpolation
+from ..model.fem import LineInterpolation
 from .modal_control import modal_filter_matrix
 
 __all__ = ["ModalFilter", "sensor_array_filter", "sensor_shapes", "interpolation_operator"]

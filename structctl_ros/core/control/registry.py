@@ -21,7 +21,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from ..discretize import zoh_matrices
+from ..model.discretize import zoh_matrices
 from ..errors import DesignError
 from .kalman import discrete_kalman, kalman_bucy
 from .lqr import modal_lqr

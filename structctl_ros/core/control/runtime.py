@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..discretize import zoh_matrices
+from ..model.discretize import zoh_matrices
 from ..errors import DesignError
 from . import _checks as chk
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..discretize import zoh_matrices
+from ..model.discretize import zoh_matrices
 from ..errors import DesignError
 from . import _checks as chk
 from .output_feedback import output_feedback

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..discretize import zoh_matrices
+from ..model.discretize import zoh_matrices
 from ..errors import DesignError
 from . import _checks as chk
 from .lqr import dlqr, lqr

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError, describe
-from ..modal import modal_analysis
-from ..structure import StructuralModel
+from ..model.modal import modal_analysis
+from ..model.structure import StructuralModel
 
 __all__ = ["TunedMassDamper", "den_hartog_tuning", "add_tmd"]
 

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..ground_motion import STANDARD_GRAVITY_M_S2
-from ..structure import StructuralModel
+from ..model.structure import StructuralModel
 
 __all__ = ["ResponseHistory", "Criteria", "CRITERIA_NAMES", "evaluate", "worst_case", "absolute_acceleration"]
 

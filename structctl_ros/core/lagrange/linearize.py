@@ -12,8 +12,8 @@ from typing import Mapping
 import numpy as np
 
 from ..errors import ModelError
-from ..statespace import StateSpaceModel
-from ..structure import StructuralModel
+from ..model.statespace import StateSpaceModel
+from ..model.structure import StructuralModel
 from .equations import EquationsOfMotion, as_equations
 from .model import LagrangianModel
 from .numeric import as_vector
@@ -59,7 +59,7 @@ class Linearization:
         return lam[np.lexsort((lam.imag, lam.real))]
 
     def to_structural_model(self, *, description: str = "") -> StructuralModel:
-        """Return the :class:`~structctl_ros.core.structure.StructuralModel` ``(M, C, K)``.
+        """Return the :class:`~structctl_ros.core.model.structure.StructuralModel` ``(M, C, K)``.
 
         Raises
         ------
@@ -79,7 +79,7 @@ class Linearization:
                              "mass/damping/stiffness arrays of the Linearization instead") from None
 
     def to_state_space(self) -> StateSpaceModel:
-        """:class:`~structctl_ros.core.statespace.StateSpaceModel` ``(A, B, E, C, 0, 0)``, physical."""
+        """:class:`~structctl_ros.core.model.statespace.StateSpaceModel` ``(A, B, E, C, 0, 0)``, physical."""
         c = self.model.coordinates
         p = self.C.shape[0]
         return StateSpaceModel(A=self.A, B=self.B, E=self.E, C=self.C, D=np.zeros((p, self.B.shape[1])),

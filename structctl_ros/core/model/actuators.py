@@ -27,7 +27,7 @@ Models (all frozen dataclasses):
   An inner displacement loop of the servo, if any, is the control law's business.
 
 :func:`augment_with_actuators` appends the actuator states to a
-:class:`~structctl_ros.core.statespace.StateSpaceModel`; the returned model's inputs are the
+:class:`~structctl_ros.core.model.statespace.StateSpaceModel`; the returned model's inputs are the
 commands.
 """
 from __future__ import annotations
@@ -38,7 +38,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from ..errors import ConfigError, ModelError
-from ..statespace import StateSpaceModel
+from .statespace import StateSpaceModel
 
 __all__ = ["FirstOrderActuator", "SecondOrderActuator", "ActiveMassDriver", "HydraulicActuator",
            "ActuatedModel", "augment_with_actuators", "collocated_rows"]

@@ -29,7 +29,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..errors import ModelError
-from ..structure import StructuralModel
+from .structure import StructuralModel
 
 __all__ = ["ComplexModes", "RealModalForm", "complex_modes", "state_matrix",
            "symmetric_first_order_form", "modal_quadratic_forms", "real_modal_form"]

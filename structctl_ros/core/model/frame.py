@@ -3,8 +3,8 @@
 Local element DOFs, member axis x' from node i to node j:
 
 * 2-D (3 DOFs per node ``x, y, rz``): local ``(u, v, theta)`` per node, axial linear rod
-  (:func:`structctl_ros.core.fem.rod_element_matrices`) plus bending in the x'-y' plane,
-  either Euler-Bernoulli (:func:`structctl_ros.core.fem.beam_element_matrices`) or Timoshenko.
+  (:func:`structctl_ros.core.model.fem.rod_element_matrices`) plus bending in the x'-y' plane,
+  either Euler-Bernoulli (:func:`structctl_ros.core.model.fem.beam_element_matrices`) or Timoshenko.
   Global = ``T^T k T`` with ``T = blockdiag(R, R)``, ``R = [[c, s, 0], [-s, c, 0], [0, 0, 1]]``.
 * 3-D (6 DOFs per node ``x, y, z, rx, ry, rz``): axial EA, torsion GJ (linear, polar mass
   moment rho*J per length), bending about local z' (EI_z, in the x'-y' plane, DOFs v, theta_z)
@@ -30,8 +30,8 @@ from typing import Mapping
 import numpy as np
 
 from ..errors import ConfigError
-from ..fem import _check_mass_option, _check_positive, beam_element_matrices, rod_element_matrices
-from ..structure import StructuralModel
+from .fem import _check_mass_option, _check_positive, beam_element_matrices, rod_element_matrices
+from .structure import StructuralModel
 from .truss import MemberGeometry, assemble_nodal_model, member_values
 
 __all__ = ["timoshenko_element_matrices", "frame2d_element_matrices", "frame3d_element_matrices",

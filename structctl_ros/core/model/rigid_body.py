@@ -16,8 +16,8 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from ..errors import ConfigError, ModelError
-from ..modal import ModalBasis, _basis, _sparse_shift, m_orthonormalize, modal_analysis, normalize_shapes
-from ..structure import StructuralModel
+from .modal import ModalBasis, _basis, _sparse_shift, m_orthonormalize, modal_analysis, normalize_shapes
+from .structure import StructuralModel
 from .truss import MemberGeometry
 
 __all__ = ["rigid_body_modes", "split_rigid_modes"]

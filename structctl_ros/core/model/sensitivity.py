@@ -32,9 +32,9 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import ConfigError, ModelError
-from ..lumped import chain_matrix, shear_building
-from ..modal import normalize_shapes
-from ..structure import StructuralModel, as_matrix, check_definite, check_symmetric
+from .lumped import chain_matrix, shear_building
+from .modal import normalize_shapes
+from .structure import StructuralModel, as_matrix, check_definite, check_symmetric
 
 __all__ = ["SymmetricEigenSensitivity", "GeneralEigenSensitivity", "ParameterMatrices", "RobustnessSweep",
            "symmetric_eigen_sensitivity", "general_eigen_sensitivity", "shear_building_derivatives",
@@ -307,7 +307,7 @@ _BUILDING_PARAMETERS = ("floor_mass", "story_stiffness", "story_damping")
 
 def shear_building_derivatives(floor_masses_kg, story_stiffnesses_n_m, *, parameter: str, story: int,
                                story_damping_n_s_m=None) -> ParameterMatrices:
-    """Exact ``dM/dp, dC/dp, dK/dp`` of :func:`~structctl_ros.core.lumped.shear_building`.
+    """Exact ``dM/dp, dC/dp, dK/dp`` of :func:`~structctl_ros.core.model.lumped.shear_building`.
 
     M, C and K are linear in each floor mass, story stiffness and story damping, so the
     derivative is the matrix of a unit parameter: ``e_i e_i^T`` for floor mass ``i``, the chain

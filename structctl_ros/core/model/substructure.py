@@ -27,8 +27,8 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import ConfigError, ModelError
-from ..modal import modal_analysis
-from ..structure import StructuralModel
+from .modal import modal_analysis
+from .structure import StructuralModel
 
 __all__ = ["Component", "ReducedComponent", "ReductionError", "ComponentModeSynthesis",
            "craig_bampton_component", "craig_bampton", "assemble_components"]

@@ -22,8 +22,8 @@ import numpy as np
 import scipy.sparse
 
 from ..errors import ConfigError, ModelError
-from ..fem import _check_mass_option, _check_positive
-from ..structure import StructuralModel
+from .fem import _check_mass_option, _check_positive
+from .structure import StructuralModel
 
 __all__ = ["MemberGeometry", "member_values", "assemble_nodal_model", "truss_element_matrices", "truss_model",
            "boom_geometry", "member_force_influence", "member_elongation_rows", "TRANSLATIONS"]

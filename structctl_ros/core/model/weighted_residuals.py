@@ -16,7 +16,7 @@ Trial functions are any callable ``(x_m (k,), n_terms, derivative) -> (k, n_term
 ``d^derivative phi_j / dx^derivative`` (1/m^derivative), or the built-in families
 :func:`sine_family` and :func:`polynomial_family`. Each solve checks the boundary
 conditions numerically and classifies the functions as admissible or comparison.
-:func:`rayleigh_ritz` delegates to :func:`structctl_ros.core.ritz.rayleigh_ritz_beam`.
+:func:`rayleigh_ritz` delegates to :func:`structctl_ros.core.model.ritz.rayleigh_ritz_beam`.
 """
 from __future__ import annotations
 
@@ -28,8 +28,8 @@ import scipy.linalg
 from numpy.polynomial import legendre as npleg
 
 from ..errors import ConfigError, ModelError
-from ..fem import _BEAM_BCS, _ROD_BCS, _check_bc, _check_positive
-from ..ritz import rayleigh_ritz_beam
+from .fem import _BEAM_BCS, _ROD_BCS, _check_bc, _check_positive
+from .ritz import rayleigh_ritz_beam
 
 __all__ = ["BeamProblem", "RodProblem", "TrialFamily", "WeightedResidualResult", "Convergence",
            "sine_family", "polynomial_family", "galerkin", "collocation", "rayleigh_ritz",
@@ -363,7 +363,7 @@ def collocation(problem, trial, *, n_terms: int, points_m: Sequence[float] | Non
 
 
 def rayleigh_ritz(problem: BeamProblem, *, n_terms: int) -> WeightedResidualResult:
-    """Rayleigh-Ritz beam solution of :mod:`structctl_ros.core.ritz` (Legendre admissible functions).
+    """Rayleigh-Ritz beam solution of :mod:`structctl_ros.core.model.ritz` (Legendre admissible functions).
 
     ``coefficients`` refer to the Ritz model's M-orthonormal basis (``interpolation`` is the
     model's ``point_interpolation``).

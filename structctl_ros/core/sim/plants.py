@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from ..discretize import DiscreteStateSpace
+from ..model.discretize import DiscreteStateSpace
 from ..errors import ConfigError, SimulationError
 
 __all__ = ["PlantStepper", "DiscretePlant", "simulate_open_loop"]

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .errors import ConfigError, ModelError
+from ..errors import ConfigError, ModelError
 
 __all__ = ["RankTest", "Gramian", "ModalMeasure", "controllability_rank", "observability_rank",
            "controllability_gramian", "observability_gramian", "modal_controllability",

@@ -26,8 +26,8 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from .errors import ConfigError, ModelError
-from .io import Actuator, GroundInput, Sensor, check_unique_names
+from ..errors import ConfigError, ModelError
+from .channels import Actuator, GroundInput, Sensor, check_unique_names
 
 __all__ = ["StateSpaceModel", "physical_state_space", "modal_state_space"]
 

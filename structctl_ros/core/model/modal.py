@@ -14,7 +14,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from .errors import ConfigError, ModelError
+from ..errors import ConfigError, ModelError
 from .structure import StructuralModel
 
 __all__ = ["ModalBasis", "modal_analysis", "participation_factors", "truncate", "normalize_shapes",

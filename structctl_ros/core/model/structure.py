@@ -13,7 +13,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from .errors import ModelError
+from ..errors import ModelError
 
 __all__ = ["StructuralModel", "as_matrix", "check_symmetric", "check_definite"]
 

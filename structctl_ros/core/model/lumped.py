@@ -8,7 +8,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import ConfigError
+from ..errors import ConfigError
 from .structure import StructuralModel
 
 __all__ = ["lumped_model", "spring_mass_chain", "shear_building", "chain_matrix"]

@@ -17,7 +17,7 @@ import numpy as np
 import scipy.linalg
 from numpy.polynomial import legendre as npleg
 
-from .errors import ConfigError, ModelError
+from ..errors import ConfigError, ModelError
 from .fem import _BEAM_BCS, _check_bc, _check_positive
 from .structure import StructuralModel
 

@@ -14,7 +14,7 @@ from typing import Iterable, Literal
 
 import numpy as np
 
-from .errors import ConfigError, describe
+from ..errors import ConfigError, describe
 
 __all__ = [
     "Actuator", "Sensor", "GroundInput", "SENSOR_KINDS",

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import scipy.sparse
 
-from .errors import ConfigError
+from ..errors import ConfigError
 from .modal import ModalBasis, modal_analysis
 from .structure import StructuralModel
 

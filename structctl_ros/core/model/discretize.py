@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .errors import ConfigError, ModelError
+from ..errors import ConfigError, ModelError
 from .statespace import StateSpaceModel
 
 __all__ = ["DiscreteStateSpace", "discretize_zoh", "transition_matrix", "discretize_noise_van_loan",

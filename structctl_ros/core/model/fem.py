@@ -17,7 +17,7 @@ from typing import Iterable
 import numpy as np
 import scipy.sparse
 
-from .errors import ConfigError, ModelError
+from ..errors import ConfigError, ModelError
 from .structure import StructuralModel
 
 __all__ = ["beam_model", "rod_model", "beam_point_slope_row", "LineInterpolation",
