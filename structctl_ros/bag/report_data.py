@@ -352,7 +352,7 @@ def supervisor_events(statuses, *, name: str = "/supervisor") -> dict[str, list]
 
 def modes_of(scenario) -> dict[str, list[float]]:
     """``frequency_rad_s``, ``frequency_hz``, ``damping_ratio`` of every mode of the structure."""
-    from structctl_ros.core.modal import modal_analysis
+    from structctl_ros.core.model.modal import modal_analysis
 
     basis = modal_analysis(scenario.structure)
     return {"frequency_rad_s": basis.frequencies_rad_s.tolist(), "frequency_hz": basis.frequencies_hz.tolist(),

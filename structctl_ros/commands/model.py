@@ -2,8 +2,8 @@
 
 Prints natural frequencies (rad/s and Hz), modal damping ratios and the per-mode
 controllability / observability measures of the configured actuators / sensors
-(:func:`structctl_ros.core.analysis.modal_controllability` /
-:func:`~structctl_ros.core.analysis.modal_observability`, normalized to the largest).
+(:func:`structctl_ros.core.model.analysis.modal_controllability` /
+:func:`~structctl_ros.core.model.analysis.modal_observability`, normalized to the largest).
 
 For a Lagrangian model (a bare model file such as ``config/pendulum.yaml``, or a scenario
 with ``structure.type: lagrangian``) it first prints the derived equations of motion
