@@ -68,7 +68,7 @@ def offline_time_per_sample(config: Path, design_path: Path, n_steps: int, *,
 
 
 def live_rtf(run_dir: Path) -> float | None:
-    from structctl_ros.commands.run import load_trace
+    from structctl_ros.suite.processes import load_trace
 
     trace = load_trace(run_dir)
     wall, dt = trace["publish_wall_ns"].astype(np.int64), float(trace["dt_s"])

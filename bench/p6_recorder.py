@@ -88,7 +88,7 @@ def _publish(rate: float, count: int, topics: list[str], stats_topic: str, out_p
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
-    from structctl_ros.nodes.common import sensor_qos
+    from structctl_ros.nodes.qos import sensor_qos
 
     rclpy.init()
     node = rclpy.create_node("p6_publisher")
@@ -150,7 +150,7 @@ def _sink(topics: list[str]) -> None:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
-    from structctl_ros.nodes.recorder import PARAMETER_DEFAULTS
+    from structctl_ros.nodes.recorder_config import PARAMETER_DEFAULTS
 
     rclpy.init()
     node = rclpy.create_node(SINK_NODE)
@@ -194,7 +194,7 @@ def bag_counts(bag: Path) -> dict:
     """Messages in the bag, unique ``(topic, stamp)`` pairs, recorder ingest rate (msg/s
     between the first and the last log time)."""
     from structctl_ros.bag.reader import BagReader
-    from structctl_ros.nodes.recorder import header_stamp_ns
+    from structctl_ros.nodes.bag_topics import header_stamp_ns
 
     reader = BagReader(bag)
     info = reader.info()
@@ -307,7 +307,7 @@ def write_times(factories: dict, directory: Path, compression: str, data: list[b
                 repeats: int) -> dict[str, dict]:
     """Per writer: seconds per message of the write loop + close (min / median over fresh
     bags, the writers interleaved per repeat), setup seconds, file bytes."""
-    from structctl_ros.nodes.recorder import PARAMETER_DEFAULTS
+    from structctl_ros.nodes.recorder_config import PARAMETER_DEFAULTS
 
     chunk = int(PARAMETER_DEFAULTS["chunk_size_bytes"])
     res = {name: {"per": [], "setup": [], "bytes": 0} for name in factories}

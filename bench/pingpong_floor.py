@@ -11,8 +11,8 @@ efforts (its actuator channels) carrying the same stamp. The round trip is ``pon
 Like the suite's data path: pre-serialized messages (:class:`structctl_ros.nodes.cdr.
 JointStateTemplate`, only the stamp is patched per sample), raw subscriptions, the stamp
 read with :func:`~structctl_ros.nodes.cdr.parse_joint_state`, the data QoS
-(:func:`~structctl_ros.nodes.common.sensor_qos`: reliable, keep_last 100, volatile), each
-process's data served by the suite's :class:`~structctl_ros.nodes.common.HotLoop` (a
+(:func:`~structctl_ros.nodes.qos.sensor_qos`: reliable, keep_last 100, volatile), each
+process's data served by the suite's :class:`~structctl_ros.nodes.hotloop.HotLoop` (a
 wait set over the one data subscription; the ping's periodic tick), which also applies the
 scheduling: ``--realtime-priority P`` > 0 puts the hot thread and the DDS threads at
 SCHED_FIFO P (the main thread P - 1), exactly what ``--realtime-priority`` does to the
@@ -48,7 +48,8 @@ def _hot_loop(node, topic: str, callback, priority: int):
     """The suite's hot loop on ``node`` with one raw data subscription on ``topic``."""
     from sensor_msgs.msg import JointState
 
-    from structctl_ros.nodes.common import HotLoop, sensor_qos
+    from structctl_ros.nodes.hotloop import HotLoop
+    from structctl_ros.nodes.qos import sensor_qos
 
     loop = HotLoop(node)
     loop.subscribe(JointState, topic, callback, sensor_qos(), raw=True)
@@ -65,7 +66,7 @@ def _pong(sizes: tuple[int, int], priority: int) -> None:
     from sensor_msgs.msg import JointState
 
     from structctl_ros.nodes.cdr import JointStateTemplate, parse_joint_state
-    from structctl_ros.nodes.common import sensor_qos
+    from structctl_ros.nodes.qos import sensor_qos
 
     _, m = sizes
     rclpy.init()
@@ -104,7 +105,7 @@ def _ping(rate_hz: float, duration_s: float, sizes: tuple[int, int], out_path: s
 
     from bench.common import latency_stats
     from structctl_ros.nodes.cdr import JointStateTemplate, parse_joint_state
-    from structctl_ros.nodes.common import sensor_qos
+    from structctl_ros.nodes.qos import sensor_qos
 
     p, _ = sizes
     n = int(round(duration_s * rate_hz))

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-# the plant's hot loop defaults (nodes.common.HotLoop spin_margin_ns, LoopTiming deadline_factor),
+# the plant's hot loop defaults (nodes.hotloop.HotLoop spin_margin_ns, nodes.timing.LoopTiming deadline_factor),
 # repeated here so that this process imports no ROS at all
 SPIN_MARGIN_NS = 50_000
 DEADLINE_FACTOR = 1.5

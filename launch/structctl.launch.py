@@ -4,8 +4,8 @@
     ros2 launch structctl_ros structctl.launch.py config:=/abs/two_mass.yaml \\
         design_file:=/abs/design.json law:=lqr run_dir:=/tmp/run bag:=/tmp/run/bag
 
-Composes the run exactly as ``structctl run`` does, from the same functions
-(``structctl_ros.commands.run``): the scenario (``config``, default the package's
+Composes the run exactly as ``structctl run`` does, from the one suite composition
+(``structctl_ros.suite.composition``): the scenario (``config``, default the package's
 ``config/ten_story_el_centro.yaml``; ``config_file`` is an alias), the design
 (``design_file``, else designed at launch from the scenario and saved as
 ``<run_dir>/design.json``), one params file ``<run_dir>/params.yaml`` (``write_params``; also
@@ -36,13 +36,13 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from structctl_ros.commands.run import (NODES, RECORDER, SUPERVISOR, _n_steps, process_order,
-                                        supervisor_params, write_params)
 from structctl_ros.core.control.artifact import save_design
 from structctl_ros.core.control.from_scenario import design_for_scenario
 from structctl_ros.core.scenario import load_scenario
 from structctl_ros.core.errors import ConfigError
-from structctl_ros.nodes.common import load_design_param
+from structctl_ros.nodes.params import load_design_param
+from structctl_ros.suite.composition import (NODES, SUPERVISOR, autostarts, process_order, run_steps,
+                                             supervisor_params, write_params)
 
 PACKAGE = "structctl_ros"
 DEFAULT_SCENARIO = "ten_story_el_centro.yaml"
@@ -120,7 +120,7 @@ def _suite(context: LaunchContext) -> list:
                           source=SOURCE) from None
     scenario = load_scenario(config)
     with _as_argument("duration"):
-        n_steps = _n_steps(scenario, duration_s)
+        n_steps = run_steps(scenario, duration_s)
     design, design_path = _design(args, scenario)
     law = args["law"] or design.default_law
     if law not in design.gains:
@@ -153,7 +153,7 @@ def _suite(context: LaunchContext) -> list:
         f"structctl: {scenario.name}, law {law}, {n_steps} samples at {1 / scenario.dt_s:g} Hz "
         f"({'lockstep' if flags['lockstep'] else 'real time'}), design {design_path}, run dir {run_dir}"))]
     for proc in procs:
-        autostart = proc == SUPERVISOR or (not supervised and proc != RECORDER)
+        autostart = autostarts(proc, supervised=supervised)
         node = Node(package=PACKAGE, executable=proc, name=proc, namespace=args["namespace"], output="screen",
                     arguments=["--autostart"] if autostart else [], parameters=[str(params_file)],
                     sigterm_timeout="10")

@@ -6,11 +6,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any, Callable
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+from structctl_ros.suite.probe import Probe
+
 TIMEOUT_S = 60.0   # generous upper bound for waits (never a pass/fail timing threshold)
 
 
@@ -85,51 +86,21 @@ def run_cli(args: list[str], procs: Processes, name: str = "structctl") -> tuple
     return code, out_path.read_text()
 
 
-class RosClient:
-    """An rclpy node in the test process: services, topics, waits with timeouts."""
+class RosClient(Probe):
+    """The suite's probe as the node tests use it (``$ROS_DOMAIN_ID``): spun by the test's own
+    waits (what the callbacks fill changes only inside them), waits that answer True / False,
+    lifecycle and parameter services."""
 
     def __init__(self) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
+        super().__init__("structctl_test_client", spin_thread=False)
 
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("structctl_test_client", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.diagnostics: dict[str, Any] = {}
-        from diagnostic_msgs.msg import DiagnosticArray
-
-        from structctl_ros.nodes.common import diagnostics_qos
-
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, diagnostics_qos())
-
-    def _on_diag(self, msg) -> None:
-        for status in msg.status:
-            self.diagnostics[status.name.lstrip("/")] = status
-
-    def diag_values(self, node: str) -> dict[str, str]:
-        status = self.diagnostics.get(node)
-        return {} if status is None else {kv.key: kv.value for kv in status.values}
+    diag_values = Probe.diag
 
     def spin_until(self, predicate: Callable[[], bool], timeout_s: float = TIMEOUT_S) -> bool:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.05)
-        return predicate()
+        return bool(self.wait_for(predicate, timeout_s))
 
     def call(self, srv_type, name: str, request, timeout_s: float = TIMEOUT_S):
-        client = self.node.create_client(srv_type, name)
-        try:
-            assert client.wait_for_service(timeout_sec=timeout_s), f"service {name} not available"
-            future = client.call_async(request)
-            assert self.spin_until(future.done, timeout_s), f"service {name} did not answer"
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
+        return super().call(srv_type, name, request, timeout_s=timeout_s)
 
     def get_state(self, node: str) -> str:
         from lifecycle_msgs.srv import GetState
@@ -150,13 +121,6 @@ class RosClient:
         prm = Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))
         res = self.call(SetParameters, f"/{node}/set_parameters", SetParameters.Request(parameters=[prm]))
         return bool(res.results[0].successful), res.results[0].reason
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 def read_json(path: Path) -> dict:

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 VENV_BIN = Path(sys.executable).parent
 
 SKIP_REASON = ("the ROS 2 command-line tools are not installed: no ../shared/ros2-cli for "

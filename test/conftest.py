@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
@@ -46,11 +47,6 @@ def ros_domain(monkeypatch):
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     yield domain
     remove_zombie_shm()
-
-
-@pytest.fixture
-def repo_root() -> Path:
-    return REPO
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,7 +21,8 @@ from std_msgs.msg import Float64MultiArray
 from structctl_ros.bag.writer import BagWriter
 from structctl_ros.cli import main as structctl
 
-ROOT = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 N = 40
 DT_NS = 20_000_000  # recorded spacing per topic: 20 ms -> span 0.79 s
 T0 = 1_750_000_000_000_000_000
@@ -121,7 +121,7 @@ def run_play(bag, extra, expect):
     proc = subprocess.Popen(
         [sys.executable, "-m", "structctl_ros.cli", "bag", "play", str(bag),
          "--remap", "/sensors:=/replayed", "--wait-for-subscribers", "1", *extra],
-        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:

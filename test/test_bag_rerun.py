@@ -25,10 +25,12 @@ from structctl_ros.core.control.from_scenario import design_for_scenario as desi
 from structctl_ros.core.sim.closed_loop import simulate_closed_loop
 from structctl_ros.core.scenario import load_scenario
 from structctl_ros.core.control.artifact import save_design
-from structctl_ros.core.errors import BagError
-from structctl_ros.nodes.common import JointStateEncoder, sample_stamp_ns
+from structctl_ros.bag.errors import BagError
+from structctl_ros.nodes.codecs import JointStateEncoder
+from structctl_ros.nodes.stamps import sample_stamp_ns
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 N_STEPS = 1500            # 1.5 s of two_mass at 1 kHz (impulse at 0.1 s)
 T0_NS = 1_760_000_000_000_000_000
 TYPE = "sensor_msgs/msg/JointState"
@@ -182,7 +184,7 @@ def test_missing_sensors_topic_is_exit_2_one_line(case, tmp_path, capsys):
 
 def test_live_lockstep_bag_reruns_exactly(tmp_path, ros_domain):
     """``structctl run --lockstep --bag``: rerun with the run's own design reproduces it."""
-    from structctl_ros.commands.run import load_trace
+    from structctl_ros.suite.processes import load_trace
     from structctl_ros.core.control.artifact import load_design
 
     run_dir, cwd = tmp_path / "run", tmp_path / "cwd"

@@ -16,8 +16,9 @@ from std_msgs.msg import Float64MultiArray
 from structctl_ros.bag.msgdefs import SEPARATOR, message_definition
 from structctl_ros.bag.reader import BagReader
 from structctl_ros.bag.recover import recover
-from structctl_ros.bag.writer import BagWriter, QosProfile
-from structctl_ros.core.errors import BagError
+from structctl_ros.bag.metadata import QosProfile
+from structctl_ros.bag.writer import BagWriter
+from structctl_ros.bag.errors import BagError
 
 T0 = 1_700_000_000_000_000_000
 N = 60

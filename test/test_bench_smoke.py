@@ -5,9 +5,9 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 FIELDS = ("name", "case", "value", "unit", "baseline", "baseline_value", "ratio", "target", "met", "limit",
           "limit_met")
 

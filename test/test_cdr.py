@@ -17,7 +17,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
 from structctl_ros.nodes.cdr import FIELDS, JointStateTemplate, parse_joint_state
-from structctl_ros.nodes.common import ChannelDecoder, DropCounter, JointStateEncoder, stamp_of
+from structctl_ros.nodes.codecs import ChannelDecoder, DropCounter, JointStateEncoder
+from structctl_ros.nodes.stamps import stamp_of
 
 names_st = st.lists(st.text(st.characters(blacklist_characters="\x00", blacklist_categories=("Cs",)),
                             max_size=12), max_size=8)

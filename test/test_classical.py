@@ -1,7 +1,6 @@
 """Classical loop analysis: margins, return difference, root locus, Nyquist bookkeeping."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import control
 import numpy as np
@@ -10,7 +9,7 @@ import pytest
 from structctl_ros.core.control import classical as cl
 from structctl_ros.core.errors import DesignError
 
-ROOT = Path(__file__).resolve().parents[1]
+from _paths import REPO
 
 
 def _tf_loop(num, den, gain=1.0) -> cl.LoopTransfer:
@@ -104,7 +103,7 @@ def ten_story():
     from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.scenario import design_arguments
 
-    scenario = load_scenario(ROOT / "config" / "ten_story_el_centro.yaml")
+    scenario = load_scenario(REPO / "config" / "ten_story_el_centro.yaml")
     plant, _ = design_arguments(scenario)
     return scenario, plant, design_for
 

@@ -16,15 +16,16 @@ from structctl_ros.core.scenario import load_scenario
 from structctl_ros.core.control.artifact import load_design
 from structctl_ros.core.scenario import design_arguments
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / "config" / "ten_story_el_centro.yaml"
+from _paths import REPO
+
+CONFIG = REPO / "config" / "ten_story_el_centro.yaml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def _cli(*args, cwd=None) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
+    env = dict(os.environ, PYTHONPATH=str(REPO), MPLBACKEND="Agg")
     return subprocess.run([sys.executable, "-m", "structctl_ros.cli", "design", *map(str, args)],
-                          capture_output=True, text=True, env=env, cwd=cwd or ROOT, timeout=120)
+                          capture_output=True, text=True, env=env, cwd=cwd or REPO, timeout=120)
 
 
 def _variant(tmp_path: Path, name: str, **sections) -> Path:

@@ -5,11 +5,10 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:

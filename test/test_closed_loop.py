@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -15,7 +14,9 @@ from structctl_ros.core.scenario import build_scenario, load_scenario
 from structctl_ros.core.errors import ConfigError
 from structctl_ros.core.sim.plants import simulate_open_loop
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+from _paths import REPO
+
+CONFIG_DIR = REPO / "config"
 
 CHAIN = {"structure": {"type": "chain", "masses_kg": [2.0, 1.0], "stiffnesses_n_m": [200.0, 100.0]},
          "actuators": [{"name": "u", "dof": 1, "limit_n": 0.5}],

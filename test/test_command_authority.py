@@ -12,41 +12,32 @@ from __future__ import annotations
 
 import json
 import signal
-import threading
 
 import numpy as np
 import pytest
 
 from _node_helpers import REPO, Processes, read_json, run_cli
+from structctl_ros.suite.probe import Probe
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 CONFIG = REPO / "config" / "two_mass.yaml"
 
 
-class Attacker:
+class Attacker(Probe):
     """A foreign node answering every ``sensors`` sample on ``command`` with the same stamp."""
 
     def __init__(self, limit_n: float) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
 
-        from structctl_ros.nodes.common import sensor_qos
+        from structctl_ros.nodes.qos import sensor_qos
 
+        super().__init__("attacker", diagnostics=False)
         self.limit = float(limit_n)
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("attacker", context=self.context)
-        self.pub = self.node.create_publisher(JointState, "/command", sensor_qos())
-        self.node.create_subscription(JointState, "/sensors", self._on_sensors, sensor_qos())
         self.sent = 0
         self._last_y = None
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self._thread.start()
+        self.pub = self.publisher(JointState, "/command", sensor_qos())
+        self.subscribe(JointState, "/sensors", self._on_sensors, sensor_qos())
 
     def _on_sensors(self, msg) -> None:
         from sensor_msgs.msg import JointState
@@ -60,13 +51,6 @@ class Attacker:
         self.pub.publish(cmd)
         self.sent += 1
 
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
 
 @pytest.fixture
 def procs(tmp_path, ros_domain):
@@ -76,7 +60,7 @@ def procs(tmp_path, ros_domain):
 
 
 def test_foreign_commands_are_never_applied(procs, tmp_path):
-    from structctl_ros.commands.run import load_trace
+    from structctl_ros.suite.processes import load_trace
     from structctl_ros.core.control.artifact import load_design
     from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.sim.closed_loop import simulate_closed_loop

@@ -102,7 +102,7 @@ def _reference(design_file, n: int):
 
 
 def _stamps(scenario, n: int) -> list[int]:
-    from structctl_ros.nodes.common import sample_stamp_ns
+    from structctl_ros.nodes.stamps import sample_stamp_ns
 
     return [sample_stamp_ns(k, scenario.dt_s) for k in range(n)]
 
@@ -327,7 +327,7 @@ def procs(tmp_path, ros_domain):
     pytest.param("config/two_mass.yaml", 0.5, ("--no-supervisor",), id="two_mass_unsupervised"),
 ])
 def test_composed_lockstep_run_equals_offline_and_is_fused(procs, tmp_path, config, duration_s, extra):
-    from structctl_ros.commands.run import load_trace
+    from structctl_ros.suite.processes import load_trace
     from structctl_ros.core.sim.closed_loop import simulate_closed_loop
     from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.control.artifact import load_design
@@ -369,7 +369,8 @@ def test_composed_process_has_no_estimate_subscription(procs, tmp_path, ros_doma
     from structctl_ros.core.control.artifact import load_design, save_design
     from structctl_ros.core.control.registry import build_law
     from structctl_ros.core.control.runtime import Saturation
-    from structctl_ros.nodes.common import sensor_qos, stamp_to_ns
+    from structctl_ros.nodes.qos import sensor_qos
+    from structctl_ros.nodes.stamps import stamp_to_ns
 
     scenario = load_scenario(TWO_MASS)
     design_path = save_design(design_for_scenario(scenario), tmp_path / "design.json")

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 
 import pytest
 import yaml
@@ -13,7 +12,9 @@ from structctl_ros.core.config import load_config, validate_config
 from structctl_ros.core.scenario import load_scenario
 from structctl_ros.core.errors import ConfigError
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+from _paths import REPO
+
+CONFIG_DIR = REPO / "config"
 #: the scenario examples (config/ also holds other YAML files, e.g. Lagrange examples)
 EXAMPLES = [CONFIG_DIR / f for f in ("two_mass.yaml", "ten_story_el_centro.yaml", "cantilever_beam_20.yaml",
                                      "yang_8_story.yaml")]

@@ -6,7 +6,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-CORE = Path(__file__).resolve().parents[1] / "structctl_ros" / "core"
+from _paths import REPO
+
+CORE = REPO / "structctl_ros" / "core"
 FORBIDDEN = ("rclpy", "rosidl_runtime_py", "launch", "launch_ros")
 
 

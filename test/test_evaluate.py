@@ -28,7 +28,8 @@ from structctl_ros.suite.runs import COLUMNS, KEY_COLUMNS, response_history, sca
 from structctl_ros.suite.study import load_study, parse_study, prepare_study, run_study
 from structctl_ros.suite.table import ResultsTable, read_rows
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 RESPONSE = ("J1_peak_interstory_drift", "J2_peak_floor_acceleration", "J3_peak_base_shear",
             "J4_rms_interstory_drift", "J5_rms_floor_acceleration", "J6_rms_base_shear", "peak_floor_displacement")
 DEVICE = ("J11_peak_control_force", "J12_peak_device_stroke", "J13_peak_control_power", "J14_total_control_power",

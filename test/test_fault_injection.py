@@ -31,7 +31,8 @@ pytest.importorskip("rclpy")
 from structctl_ros.suite.drills import (Drill, detection, drill_kill_restart, drill_stall,  # noqa: E402
                                   write_figures)
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO  # noqa: E402
+
 CONFIG = REPO / "config" / "two_mass.yaml"
 WALL_PERIOD_S = 0.05
 DETECT_PERIODS = 5          # the issue: detected within 5 sample periods
@@ -83,8 +84,8 @@ def test_sigkill_plant(drill, tmp_path):
     fig |= detection(p, t0, ("sensors", "plant_sim"), drill.dt_s, WALL_PERIOD_S)
     n_before = len(p.samples["command"])
     # the controller and estimator keep reporting (two more heartbeats each)
-    beats = {n: p.node_diag[n][0] for n in ("controller", "estimator")}
-    p.wait(lambda: all(p.node_diag[n][0] > beats[n] + 1.0 for n in beats), "heartbeats after the kill")
+    beats = {n: p.diagnostics[n].t_s for n in ("controller", "estimator")}
+    p.wait(lambda: all(p.diagnostics[n].t_s > beats[n] + 1.0 for n in beats), "heartbeats after the kill")
     late = [p.k(st) for _, st, u in p.samples["command"][n_before:] if any(v != 0 for v in u)]
     fig["commands_after_kill_beyond_last_sample"] = sum(1 for k in late if k > k_last)
     fig["supervisor_state"] = p.state()

@@ -22,7 +22,8 @@ from structctl_ros.core.config import validate_config
 from structctl_ros.core.scenario import build_scenario
 from structctl_ros.core.errors import StructCtlError
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 CONFIGS = ["two_mass.yaml", "ten_story_el_centro.yaml", "cantilever_beam_20.yaml", "yang_8_story.yaml"]
 QUOTED = re.compile(r"'[^']+'")
 

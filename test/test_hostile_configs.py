@@ -21,7 +21,8 @@ import pytest
 from structctl_ros.core.config import load_config, loading
 from structctl_ros.core.errors import ConfigError, ModelError, Source, describe
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 AS_LIMIT = 2 * 2**30
 #: generous wall-time bound of one case (each needs ~1 s of CPU, imports included)
 WALL_S = 90.0

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,7 +27,8 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from structctl_ros.suite.drills import Drill  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO  # noqa: E402
+
 CONFIG = REPO / "config" / "two_mass.yaml"
 WALL_PERIOD_S = 0.02
 N_FLOOD = 40
@@ -192,15 +192,15 @@ def test_stamp_reference_rules(monkeypatch):
     """Unit rules of the decoders' time base (no ROS graph): first stamp <= max_first, then
     <= newest accepted / clock + max_jump dt; in real time the bound grows with wall time,
     so a gap of lost samples does not lock the node out."""
-    from structctl_ros.nodes import common
+    from structctl_ros.nodes import codecs, stamps
 
     dt = 0.001
     wall = [0]
-    monkeypatch.setattr(common.time, "monotonic_ns", lambda: wall[0])
+    monkeypatch.setattr(stamps.time, "monotonic_ns", lambda: wall[0])
     for wall_advance in (False, True):
-        ref = common.StampReference(dt, max_jump_periods=50, max_first_ns=10 * NS, wall_advance=wall_advance)
-        drops = common.DropCounter()
-        dec = common.ChannelDecoder(["a"], field="position", counter=drops, reference=ref)
+        ref = stamps.StampReference(dt, max_jump_periods=50, max_first_ns=10 * NS, wall_advance=wall_advance)
+        drops = codecs.DropCounter()
+        dec = codecs.ChannelDecoder(["a"], field="position", counter=drops, reference=ref)
         assert dec.decode(_stamped(11 * NS)) is None            # beyond the run: never
         assert dec.decode(_stamped(5 * NS)) is not None         # first after activation
         assert dec.decode(_stamped(5 * NS + 51 * NS // 1000)) is None   # > 50 samples ahead

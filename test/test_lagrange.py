@@ -2,7 +2,6 @@
 parsing safety and config errors."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +15,9 @@ from structctl_ros.core.lagrange import (
     load_lagrangian, parse_expression,
 )
 
-CONFIG = Path(__file__).resolve().parents[1] / "config"
+from _paths import REPO
+
+CONFIG = REPO / "config"
 
 
 def load(name):

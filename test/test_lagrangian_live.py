@@ -6,17 +6,17 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 CONFIG = REPO / "config/double_pendulum_lqr.yaml"
 
 
 def test_live_nonlinear_double_pendulum_matches_offline(ros_domain, tmp_path):
-    from structctl_ros.commands.run import load_trace
+    from structctl_ros.suite.processes import load_trace
     from structctl_ros.core.sim.closed_loop import simulate_closed_loop
     from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.control.artifact import load_design

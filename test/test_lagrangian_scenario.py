@@ -7,7 +7,6 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +17,8 @@ from structctl_ros.core.config import load_config, validate_config
 from structctl_ros.core.scenario import build_scenario, load_scenario
 from structctl_ros.core.errors import ConfigError
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 LQR = REPO / "config/double_pendulum_lqr.yaml"
 G, C_JOINT = 9.81, 0.02   # double_pendulum_lqr.yaml: m1 = m2 = L1 = L2 = 1, c = 0.02
 

@@ -24,7 +24,8 @@ import pytest
 
 from _ros2_tools import run_ros2, start_ros2, stop
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 LAUNCH = ("launch", "structctl_ros", "structctl.launch.py")
 README_LINE = "ros2 launch structctl_ros structctl.launch.py lockstep:=true duration:=2"
 DEFAULT_CONFIG = REPO / "config" / "ten_story_el_centro.yaml"
@@ -89,7 +90,7 @@ def _survivors(text: str) -> list[str]:
 def _assert_healthy_lockstep_run(run_dir: Path, config: Path, design_file: Path, duration_s: float) -> None:
     """The supervisor disarmed at ``plant done`` without a fault, and the live trace is the
     offline closed loop of ``design_file`` on ``config`` over ``duration_s``."""
-    from structctl_ros.commands.run import load_trace
+    from structctl_ros.suite.processes import load_trace
     from structctl_ros.core.sim.closed_loop import simulate_closed_loop
     from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.control.artifact import load_design

@@ -11,7 +11,9 @@ from pathlib import Path
 
 import pytest
 
-PACKAGE_DIR = Path(__file__).resolve().parents[1] / "structctl_ros"
+from _paths import REPO
+
+PACKAGE_DIR = REPO / "structctl_ros"
 PACKAGE = "structctl_ros"
 LAYERS = ("core", "bag", "nodes", "suite", "commands")
 #: modules at the package root, by layer

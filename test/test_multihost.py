@@ -16,6 +16,7 @@ generous upper bounds; no assertion is on a time. Figures: ``bench/results/multi
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -88,7 +89,7 @@ def _offline_reduction(summary: dict, run_dir) -> float:
 
 
 def _assert_equals_offline(summary: dict, run_dir) -> None:
-    from structctl_ros.commands.run import load_trace
+    from structctl_ros.suite.processes import load_trace
 
     ref = _offline(summary, run_dir)
     trace = load_trace(run_dir)
@@ -133,8 +134,10 @@ def test_lockstep_loop_closes_across_namespaces(lab, tmp_path):
 def test_link_cut_zero_force_then_recovery(lab, tmp_path, fifo, profile):
     from bench.multihost import LinkPlan, SuitePlan, realtime_qos, run_across
 
-    # the supervisor's freshness limit (0.3 s) is well inside the cut: safe mode for sure
-    plan = SuitePlan(config=CONFIG, duration_s=3.0, **realtime_qos(), stale_after_periods=300,
+    # the supervisor's freshness limit (0.3 s) is well inside the cut: safe mode for sure. The
+    # cut starts 0.5 s after the relay sees the samples flow (it looks once a second), so the
+    # run lasts the config's whole 5 s to leave seconds of closed loop after the cut
+    plan = SuitePlan(config=CONFIG, duration_s=5.0, **realtime_qos(), stale_after_periods=300,
                      realtime_priority=fifo["plan"], fastdds_profile=profile)
     link = LinkPlan(cut_after_s=0.5, cut_s=1.0, realtime_priority=fifo["relay"])
     summary = run_across(lab, tmp_path / "run", plan, link, timeout_s=TIMEOUT_S)
@@ -179,7 +182,7 @@ def test_two_percent_loss_keeps_control_in_real_time(lab, tmp_path, fifo, profil
     # best effort: a lost sample costs that sample only. Per sample three packets cross
     # (sensors, applied, command): ~1 - 0.98**3 = 6 % unanswered; zero force needs more than
     # command_timeout_periods (5) consecutive losses, ~(0.06)**6 -- the bound leaves room for
-    # host stalls (today's reliable QoS: 80-97 % zero force, see docs/networking.md)
+    # host stalls (today's reliable QoS: 85-97 % zero force, see docs/networking.md)
     assert fig["answered_fraction"] >= 0.85, _explain(summary)
     assert fig["zero_force_fraction"] <= 0.05, _explain(summary)
     # ... and the supervisor saw no fault (its service calls are repaired within ~50 ms)
@@ -207,8 +210,11 @@ def test_two_percent_loss_lockstep_stays_exact(lab, tmp_path, profile):
 
 
 def test_discovery_server_without_multicast(lab, tmp_path):
-    from bench.multihost import LOCKSTEP_QOS, LinkPlan, SuitePlan, run_across
+    from bench.multihost import LOCKSTEP_QOS, LinkPlan, SuitePlan, discovery_server_command, run_across
 
+    exe = discovery_server_command("127.0.0.1")[0][0]
+    if not os.access(exe, os.X_OK):
+        pytest.skip(f"no Fast DDS discovery server at {exe}")
     plan = SuitePlan(config=CONFIG, duration_s=1.0, lockstep=True, **LOCKSTEP_QOS, discovery="server")
     summary = run_across(lab, tmp_path / "run", plan, LinkPlan(block_multicast=True), timeout_s=TIMEOUT_S)
     _record("discovery_server", summary)

@@ -83,8 +83,11 @@ def test_lifecycle_transitions(procs, client, designs, node):
     ("controller", {"law": "bogus_law"}, "unknown law 'bogus_law'"),
     ("estimator", {"design_file": "OTHER"}, "sha256"),
     ("controller", {"design_file": "OTHER"}, "sha256"),
-    ("plant_sim", {"rate_hz": 500.0}, "rate_hz"),
-    ("controller", {"rate_hz": -1.0}, "rate_hz"),
+    # declarative checks of the parameter specs (nodes/params.py), before configure_node runs
+    ("plant_sim", {"qos_depth": 5}, "parameter 'qos_depth': expected >= 10, got 5"),
+    ("controller", {"realtime_priority": 120}, "parameter 'realtime_priority': expected 0 .. 99, got 120"),
+    ("plant_sim", {"command_authority": "nobody"},
+     "parameter 'command_authority': expected one of ['supervisor', 'any'], got 'nobody'"),
 ])
 def test_bad_parameters_fail_configure_with_reason(procs, client, designs, node, bad, reason):
     params = _params(designs, **bad)
@@ -99,7 +102,7 @@ def test_bad_parameters_fail_configure_with_reason(procs, client, designs, node,
         return status is not None and reason in status.message
 
     assert client.spin_until(reported), f"no diagnostics reason {reason!r}: {client.diagnostics.get(node)}"
-    assert client.diagnostics[node].level == bytes([2])
+    assert client.diagnostics[node].level == 2
     assert "configure failed" in client.diagnostics[node].message
 
 
@@ -116,7 +119,8 @@ def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs, co
     from structctl_ros.core.control.artifact import load_design
     from structctl_ros.core.control.registry import build_law
     from structctl_ros.core.control.runtime import Saturation
-    from structctl_ros.nodes.common import sensor_qos, stamp_to_ns
+    from structctl_ros.nodes.qos import sensor_qos
+    from structctl_ros.nodes.stamps import stamp_to_ns
 
     estimates: dict[int, np.ndarray] = {}
     commands: list[tuple[int, np.ndarray]] = []
@@ -172,7 +176,8 @@ def test_law_switch_takes_effect_at_a_sample_boundary(procs, client, designs, co
 def test_hostile_messages_are_dropped_and_counted(procs, client, designs):
     from sensor_msgs.msg import JointState
 
-    from structctl_ros.nodes.common import sensor_qos, set_stamp, stamp_to_ns
+    from structctl_ros.nodes.qos import sensor_qos
+    from structctl_ros.nodes.stamps import set_stamp, stamp_to_ns
 
     scenario = designs["scenario"]
     commands: list[tuple[int, np.ndarray]] = []
@@ -212,7 +217,8 @@ def test_hostile_messages_are_dropped_and_counted(procs, client, designs):
 def test_plant_drops_future_and_malformed_commands(procs, client, designs):
     from sensor_msgs.msg import JointState
 
-    from structctl_ros.nodes.common import sensor_qos, set_stamp
+    from structctl_ros.nodes.qos import sensor_qos
+    from structctl_ros.nodes.stamps import set_stamp
 
     sensors: list[int] = []
     applied: list[list[float]] = []

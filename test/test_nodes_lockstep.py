@@ -33,7 +33,7 @@ def _lockstep_run(procs, tmp_path, config: str, duration_s: float, *extra: str):
 @pytest.mark.parametrize("config,duration_s", [("config/two_mass.yaml", 1.5),
                                                ("config/ten_story_el_centro.yaml", 1.0)])
 def test_lockstep_matches_offline_closed_loop(procs, tmp_path, config, duration_s):
-    from structctl_ros.commands.run import load_trace
+    from structctl_ros.suite.processes import load_trace
     from structctl_ros.core.sim.closed_loop import simulate_closed_loop
     from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.control.artifact import load_design
@@ -64,7 +64,7 @@ def test_lockstep_matches_offline_closed_loop(procs, tmp_path, config, duration_
 
 def test_direct_output_feedback_runs_without_estimator(procs, tmp_path):
     """``--no-estimator --law output_feedback``: u_k = sat(-G y_k) from the sensors directly."""
-    from structctl_ros.commands.run import load_trace
+    from structctl_ros.suite.processes import load_trace
     from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.control.artifact import save_design
     from structctl_ros.core.control.design import design_from_model

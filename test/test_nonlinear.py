@@ -1,7 +1,6 @@
 """Nonlinear fixed-step plant: energy conservation, agreement with the linearization, stiffness."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +10,9 @@ from structctl_ros.core.errors import ConfigError, SimulationError
 from structctl_ros.core.lagrange import derive_equations, lagrangian_from_dict, linearize, load_lagrangian
 from structctl_ros.core.nonlinear import NonlinearPlant, simulate_nonlinear
 
-CONFIG = Path(__file__).resolve().parents[1] / "config"
+from _paths import REPO
+
+CONFIG = REPO / "config"
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,11 @@
   objects to step them.
 * The names of the estimators and laws: only ``core.control.registry`` compares a value
   against them (``Compare`` / ``match`` nodes with a registered name as a string literal).
+* The composition of a suite (nodes, start order, topics, params file): one module,
+  ``suite.composition``, read by ``structctl run``, the drills, the launch file and the
+  benchmarks; ``commands/run.py`` is its command line only.
+* The private ROS client (own context, executor thread, diagnostics, services, waits): one
+  class, ``suite.probe.Probe``, used by the drills, the recorder drain and the tests.
 
 Everything is read with ``ast`` (nothing is imported but the registry, for the names).
 """
@@ -20,7 +25,8 @@ import pytest
 
 from structctl_ros.core.control import registry
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 PACKAGE = REPO / "structctl_ros"
 REGISTRY = "structctl_ros/core/control/registry.py"
 RUNTIME_HOME = "structctl_ros/core/sim/controller_runtime.py"
@@ -39,6 +45,12 @@ NAME_COMPARISONS_ELSEWHERE = {"structctl_ros/core/control/classical.py",
 def _modules(root: Path = PACKAGE):
     for path in sorted(root.rglob("*.py")):
         yield path.relative_to(REPO).as_posix(), ast.parse(path.read_text(encoding="utf-8"), str(path))
+
+
+def _sources():
+    """Every Python file that builds or drives a suite: the package, launch, bench, test."""
+    for root in (PACKAGE, REPO / "launch", REPO / "bench", REPO / "test"):
+        yield from _modules(root)
 
 
 def _called_names(node: ast.AST) -> set[str]:
@@ -132,6 +144,94 @@ def test_only_the_registry_compares_method_names():
 @pytest.mark.parametrize("rel", sorted(NAME_COMPARISONS_ELSEWHERE))
 def test_listed_exceptions_exist(rel):
     assert (REPO / rel).is_file(), f"{rel} is gone: remove it from NAME_COMPARISONS_ELSEWHERE"
+
+
+# --------------------------------------------------------------------------- one composition, one probe
+
+COMPOSITION_HOME = "structctl_ros/suite/composition.py"
+COMPOSITION_FUNCTIONS = {"write_params", "supervisor_params", "suite_topics", "recorded_topics", "process_order",
+                         "realtime_params", "resolve_in", "run_steps", "autostarts"}
+#: the suite's users that read the one composition
+COMPOSITION_READERS = ("structctl_ros/suite/run.py", "structctl_ros/suite/drills.py", "launch/structctl.launch.py",
+                       "bench/multihost.py")
+PROBE_HOME = "structctl_ros/suite/probe.py"
+#: an rclpy Context of its own outside the probe: a one-shot graph query without executor
+#: (may only shrink)
+CONTEXTS_ELSEWHERE = {"structctl_ros/suite/graph.py"}
+
+
+def _called(tree: ast.AST, name: str) -> list[int]:
+    return [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Call)
+            and (n.func.id if isinstance(n.func, ast.Name) else getattr(n.func, "attr", "")) == name]
+
+
+def _imported_from(tree: ast.AST, module: str) -> set[str]:
+    return {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == module
+            for a in n.names}
+
+
+def test_one_suite_composition():
+    defined = {}
+    for rel, tree in _sources():
+        for fn in _functions(tree):
+            if fn.name in COMPOSITION_FUNCTIONS:
+                defined.setdefault(fn.name, []).append(rel)
+        for node in ast.walk(tree):   # the params-file key form and the ready topic are written once
+            if isinstance(node, ast.Assign) and rel != COMPOSITION_HOME:
+                names = {t.id for t in node.targets if isinstance(t, ast.Name)}
+                assert not names & {"READY_TOPIC", "ANY_NAMESPACE"}, f"{rel}:{node.lineno}"
+    assert defined == {name: [COMPOSITION_HOME] for name in COMPOSITION_FUNCTIONS}, defined
+    for rel in COMPOSITION_READERS:
+        tree = ast.parse((REPO / rel).read_text(encoding="utf-8"))
+        assert "write_params" in _imported_from(tree, "structctl_ros.suite.composition"), rel
+    # the command is its command line: argparse and printing, nothing else
+    run_cmd = ast.parse((PACKAGE / "commands" / "run.py").read_text(encoding="utf-8"))
+    assert sorted(fn.name for fn in _functions(run_cmd)) == ["add_parser", "run"]
+    # the suite layer never reaches up into commands
+    for rel, tree in _modules(PACKAGE / "suite"):
+        mods = {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        mods |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        assert not [m for m in mods if m.startswith("structctl_ros.commands")], rel
+
+
+def test_one_probe_client():
+    probes, contexts = [], []
+    for rel, tree in _sources():
+        probes += [f"{rel}:{n.name}" for n in ast.walk(tree) if isinstance(n, ast.ClassDef) and n.name == "Probe"]
+        if _called(tree, "Context"):
+            contexts.append(rel)
+        if rel != PROBE_HOME:   # every other rclpy client on a context of its own is a Probe
+            for cls in (n for n in ast.walk(tree) if isinstance(n, ast.ClassDef)):
+                bases = {b.id if isinstance(b, ast.Name) else getattr(b, "attr", "") for b in cls.bases}
+                assert "Probe" in bases or not _called(cls, "create_node"), f"{rel}:{cls.name}"
+    assert probes == [f"{PROBE_HOME}:Probe"], probes
+    assert set(contexts) - CONTEXTS_ELSEWHERE == {PROBE_HOME}, contexts
+    # the old copies are gone: the drills and the run's drain use the probe, RosClient is one
+    for rel in ("structctl_ros/suite/drills.py", "structctl_ros/suite/processes.py"):
+        tree = ast.parse((REPO / rel).read_text(encoding="utf-8"))
+        assert "Probe" in _imported_from(tree, "structctl_ros.suite.probe"), rel
+        assert not _called(tree, "create_node") and not _called(tree, "SingleThreadedExecutor"), rel
+    helpers = ast.parse((REPO / "test" / "_node_helpers.py").read_text(encoding="utf-8"))
+    client = next(n for n in ast.walk(helpers) if isinstance(n, ast.ClassDef) and n.name == "RosClient")
+    assert [b.id for b in client.bases if isinstance(b, ast.Name)] == ["Probe"]
+    assert not _called(client, "create_node") and not _called(client, "SingleThreadedExecutor")
+
+
+@pytest.mark.parametrize("rel", sorted(CONTEXTS_ELSEWHERE))
+def test_listed_contexts_exist(rel):
+    assert (REPO / rel).is_file() and _called(ast.parse((REPO / rel).read_text(encoding="utf-8")), "Context"), \
+        f"{rel} no longer makes its own Context: remove it from CONTEXTS_ELSEWHERE"
+
+
+def test_one_repo_path_for_the_tests():
+    """``REPO`` is defined once (``test/_paths.py``); no test derives it from its own ``__file__``."""
+    defs = [rel for rel, tree in _modules(REPO / "test")
+            for n in ast.walk(tree) if isinstance(n, ast.Assign)
+            for t in n.targets if isinstance(t, ast.Name) and t.id == "REPO"]
+    assert defs == ["test/_paths.py"], defs
+    own = [rel for rel, tree in _modules(REPO / "test")
+           if any(isinstance(n, ast.Name) and n.id == "__file__" for n in ast.walk(tree))]
+    assert own == ["test/_paths.py"], own
 
 
 # --------------------------------------------------------------------------- config <-> registry

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 sys.path.insert(0, str(REPO))
 
 

@@ -9,7 +9,6 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 
@@ -26,10 +25,13 @@ from std_msgs.msg import Float64MultiArray
 
 from structctl_ros.bag.reader import BagReader
 from structctl_ros.bag.recover import recover, salvage
-from structctl_ros.core.errors import BagError, ConfigError
-from structctl_ros.nodes.recorder import PARAMETER_DEFAULTS, RecorderNode, recorded_counts, validate_parameters
+from structctl_ros.bag.errors import BagError
+from structctl_ros.core.errors import ConfigError
+from structctl_ros.nodes.recorder import RecorderNode
+from structctl_ros.nodes.recorder_config import PARAMETER_DEFAULTS, recorded_counts, validate_parameters
 
-ROOT = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 N = 300  # per topic; 3 topics at ~1 kHz total
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -153,8 +155,8 @@ def test_existing_bag_dir_fails_configure(ros, tmp_path):
 
 def test_help_does_not_start_ros():
     out = subprocess.run([sys.executable, "-m", "structctl_ros.nodes.recorder", "--help"],
-                         capture_output=True, text=True, cwd=ROOT, timeout=30,
-                         env=dict(os.environ, PYTHONPATH=str(ROOT)))
+                         capture_output=True, text=True, cwd=REPO, timeout=30,
+                         env=dict(os.environ, PYTHONPATH=str(REPO)))
     assert out.returncode == 0 and "usage: recorder" in out.stdout
 
 
@@ -166,7 +168,7 @@ def test_sigkill_leaves_recoverable_file(ros, tmp_path):
         [sys.executable, "-m", "structctl_ros.nodes.recorder", "-o", str(bag),
          "--chunk-size", str(chunk),
          "--ros-args", "-p", "discovery_period_s:=0.2", "-p", "stats_period_s:=0.2"],
-        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     try:

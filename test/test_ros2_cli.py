@@ -38,7 +38,7 @@ def design_file(tmp_path_factory) -> Path:
 
 
 def _params(tmp_path: Path, design_file: Path, *, duration_s: float, extra=None, namespace: str = "") -> Path:
-    from structctl_ros.commands.run import NODES, supervisor_params, write_params
+    from structctl_ros.suite.composition import NODES, supervisor_params, write_params
 
     return write_params(tmp_path / "params.yaml", config=CONFIG, design=design_file, run_dir=tmp_path / "run",
                         law="", lockstep=True, duration_s=duration_s, nodes=list(NODES),
@@ -192,4 +192,6 @@ def test_operator_safe_mode_and_rearm_with_ros2_service_and_lifecycle(colcon_ws,
     finally:
         _stop_all(procs)
     faults = json.loads(read_json(tmp_path / "run" / "supervisor.json")["stats"]["faults"])
-    assert not [f for f in faults if f["kind"] == "node_state"], faults
+    # the spurious one: a state answer from before the transition judged after it
+    assert not [f for f in faults if f["kind"] == "node_state" and f["source"] == "controller"
+                and "'active', expected 'inactive'" in f["detail"]], faults

@@ -18,7 +18,8 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from _node_helpers import REPO, Processes, run_cli
-from structctl_ros.commands.run import load_trace, suite_topics
+from structctl_ros.suite.composition import suite_topics
+from structctl_ros.suite.processes import load_trace
 
 TWO_MASS = REPO / "config/two_mass.yaml"
 

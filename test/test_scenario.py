@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +11,9 @@ from structctl_ros.core.config import load_config, validate_config
 from structctl_ros.core.scenario import build_scenario, load_scenario
 from structctl_ros.core.errors import ConfigError
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+from _paths import REPO
+
+CONFIG_DIR = REPO / "config"
 
 
 def shear(n=4, **extra) -> dict:

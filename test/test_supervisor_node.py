@@ -19,14 +19,16 @@ import numpy as np
 import pytest
 import yaml
 
-rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from lifecycle_msgs.srv import GetState  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO  # noqa: E402
+from structctl_ros.core.errors import SimulationError  # noqa: E402
+from structctl_ros.suite.probe import Probe  # noqa: E402
+
 CONFIG = REPO / "config" / "two_mass.yaml"
 WAIT_S = 90.0  # upper bound only
 MANAGED = ("estimator", "controller", "plant_sim")
@@ -47,7 +49,7 @@ def make_design(path: Path, *, unstable: bool = False) -> Path:
     return save_design(design, path)
 
 
-def write_params(path: Path, design: Path, run_dir: Path, **supervisor) -> Path:
+def make_params(path: Path, design: Path, run_dir: Path, **supervisor) -> Path:
     common = {"config_file": str(CONFIG), "design_file": str(design), "run_dir": str(run_dir)}
     params = {
         # quarter real time: lighter on a 2-core machine; 20 s of wall time for the test
@@ -109,90 +111,52 @@ class Suite:
             log.close()
 
 
-class Probe:
-    """Test-side ROS node: get_state clients, supervisor services, diagnostics, commands."""
+class SupervisorProbe(Probe):
+    """The suite's probe (spun by the test's waits) with get_state clients of the managed
+    nodes, the supervisor's services, its aggregated diagnostics and the commands."""
 
     def __init__(self) -> None:
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-        self.node = rclpy.create_node("supervisor_probe")
-        self.get_state = {n: self.node.create_client(GetState, f"/{n}/get_state") for n in MANAGED}
-        self.services = {s: self.node.create_client(Trigger, f"/supervisor/{s}")
+        super().__init__("supervisor_probe", spin_thread=False)
+        self.get_state = {n: self.create_client(GetState, f"/{n}/get_state") for n in MANAGED}
+        self.services = {s: self.create_client(Trigger, f"/supervisor/{s}")
                          for s in ("arm", "disarm", "safe_mode")}
         self.aggregate: DiagnosticArray | None = None
-        self.commands: list[tuple[float, int, list[float]]] = []
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag,
-                                      QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
-        self.node.create_subscription(JointState, "/command", self._on_command,
-                                      QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.record({"command": "effort"}, depth=100)
+        self.commands = self.samples["command"]   # (t, stamp, effort)
 
-    def _on_diag(self, msg: DiagnosticArray) -> None:
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        super()._on_diagnostics(msg)
         if msg.status and msg.status[0].name == "/supervisor":
             self.aggregate = msg
 
-    def _on_command(self, msg: JointState) -> None:
-        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        self.commands.append((time.monotonic(), stamp, list(msg.effort)))
-
     def spin_until(self, cond, what: str, timeout: float = WAIT_S):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            rclpy.spin_once(self.node, timeout_sec=0.05)
-            value = cond()
-            if value:
-                return value
-        raise AssertionError(f"timed out waiting for {what}")
-
-    def call(self, client, request, *, resend_after_s: float | None = None):
-        """Reply to ``request``. ``resend_after_s`` (idempotent requests only): send again
-        when no reply came by then -- a request sent while the client still matched only a
-        killed server (its endpoints outlive it until the lease expires) is never delivered
-        to the restarted one (volatile request topic)."""
-        end = time.monotonic() + WAIT_S
-        while True:
-            self.spin_until(client.service_is_ready, f"service {client.srv_name}")
-            future = client.call_async(request)
-            attempt_s = min(resend_after_s or WAIT_S, max(end - time.monotonic(), 0.0))
-            try:
-                self.spin_until(future.done, f"reply of {client.srv_name}", timeout=attempt_s)
-                return future.result()
-            except AssertionError:
-                client.remove_pending_request(future)
-                if resend_after_s is None or time.monotonic() >= end:
-                    raise
+        try:
+            return self.wait(cond, what, timeout)
+        except SimulationError as exc:
+            raise AssertionError(str(exc)) from None
 
     def state(self, node: str) -> str | None:
         client = self.get_state[node]
         if not client.service_is_ready():
             return None
-        return self.call(client, GetState.Request(), resend_after_s=5.0).current_state.label
-
-    def supervisor(self) -> dict[str, str]:
-        if self.aggregate is None:
-            return {}
-        return {kv.key: kv.value for kv in self.aggregate.status[0].values}
+        return self.request(client, GetState.Request(), resend_after_s=5.0).current_state.label
 
     def wait_state(self, state: str) -> dict[str, str]:
         return self.spin_until(lambda: self.supervisor().get("supervisor_state") == state
                                and self.supervisor(), f"supervisor state {state!r} (now "
                                f"{self.supervisor().get('supervisor_state')})")
 
-    def close(self) -> None:
-        self.node.destroy_node()
-
 
 @pytest.fixture
 def ros(ros_domain):
-    rclpy.init()
-    probe = Probe()
+    probe = SupervisorProbe()
     yield probe
     probe.close()
-    rclpy.try_shutdown()
 
 
 def _suite(tmp_path: Path, **supervisor) -> Suite:
     design = make_design(tmp_path / "design.json", unstable=supervisor.pop("unstable", False))
-    params = write_params(tmp_path / "params.yaml", design, tmp_path / "run", **supervisor)
+    params = make_params(tmp_path / "params.yaml", design, tmp_path / "run", **supervisor)
     return Suite(tmp_path, params)
 
 
@@ -234,7 +198,7 @@ def test_bring_up_in_order_diagnostics_and_safe_mode(ros, tmp_path):
         assert {"supervisor_state", "faults", "detection_delay_s_max"} <= statuses["/supervisor"]
 
         # safe mode (zero): controller inactive, commands zero
-        reply = ros.call(ros.services["safe_mode"], Trigger.Request())
+        reply = ros.request(ros.services["safe_mode"], Trigger.Request())
         assert reply.success, reply.message
         ros.spin_until(lambda: ros.state("controller") == "inactive", "controller inactive")
         mark = time.monotonic()
@@ -254,7 +218,7 @@ def test_bring_up_in_order_diagnostics_and_safe_mode(ros, tmp_path):
         assert ros.state("plant_sim") == "active" and ros.state("estimator") == "active"
 
         # re-arm: controller active again, running
-        reply = ros.call(ros.services["arm"], Trigger.Request())
+        reply = ros.request(ros.services["arm"], Trigger.Request())
         assert reply.success, reply.message
         ros.spin_until(lambda: ros.state("controller") == "active", "controller active again")
         ros.wait_state("running")
@@ -267,7 +231,7 @@ def test_arm_refused_for_unstable_design(ros, tmp_path):
     try:
         suite.start("estimator")
         suite.start("supervisor", autostart=True)
-        reply = ros.call(ros.services["arm"], Trigger.Request())
+        reply = ros.request(ros.services["arm"], Trigger.Request())
         assert not reply.success
         assert "unstable" in reply.message
         assert "0.5+2j" in reply.message and "0.5-2j" in reply.message

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from structctl_ros.bag.msgdefs import message_definition, type_description_hash
 from structctl_ros.bag.reader import BagInfo, BagMessage, BagReader, TopicSummary, bag_info
-from structctl_ros.bag.writer import BagWriter, QosProfile, WriteSummary
+from structctl_ros.bag.metadata import QosProfile
+from structctl_ros.bag.writer import BagWriter, WriteSummary
 
 __all__ = [
     "BagInfo",

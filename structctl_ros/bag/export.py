@@ -23,7 +23,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from structctl_ros.bag.reader import BagReader
-from structctl_ros.core.errors import BagError
+from structctl_ros.bag.errors import BagError
 
 FORMATS = ("csv", "npz")
 

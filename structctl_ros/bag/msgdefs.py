@@ -15,7 +15,7 @@ import re
 import sys
 from pathlib import Path
 
-from structctl_ros.core.errors import BagError
+from structctl_ros.bag.errors import BagError
 
 SEPARATOR = "=" * 80
 

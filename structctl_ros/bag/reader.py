@@ -16,8 +16,8 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from structctl_ros.bag.writer import QosProfile
-from structctl_ros.core.errors import BagError
+from structctl_ros.bag.metadata import QosProfile
+from structctl_ros.bag.errors import BagError
 
 
 @dataclass(frozen=True)

@@ -18,15 +18,9 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from structctl_ros.bag.reader import _qos_from_channel, bag_files, read_metadata_yaml
-from structctl_ros.bag.writer import (
-    LIBRARY,
-    FileStats,
-    TopicSpec,
-    bag_metadata,
-    dump_yaml,
-    write_metadata_file,
-)
-from structctl_ros.core.errors import BagError
+from structctl_ros.bag.metadata import FileStats, TopicSpec, bag_metadata, dump_yaml, write_metadata_file
+from structctl_ros.bag.writer import LIBRARY
+from structctl_ros.bag.errors import BagError
 
 
 @dataclass(frozen=True)

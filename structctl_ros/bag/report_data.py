@@ -23,7 +23,8 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from structctl_ros.bag.reader import BagReader, bag_files
-from structctl_ros.core.errors import BagError, StructCtlError
+from structctl_ros.bag.errors import BagError
+from structctl_ros.core.errors import StructCtlError
 
 __all__ = ["Signals", "Status", "RunData", "Spectrum", "read_bag_documents",
            "load_run", "displacement", "uncontrolled_displacement", "top_sensor_index", "spectrum",

@@ -1,4 +1,4 @@
-"""``structctl bag rerun``: what another design would have commanded on a recorded run.
+"""What another design would have commanded on a recorded run (``structctl bag rerun``).
 
 The recorded ``sensors`` stream (``y_k``, JointState position) and the recorded
 ``applied`` forces (``u_{k-1}``, JointState effort, paired by stamp exactly as the
@@ -19,7 +19,6 @@ No ROS runtime is used (messages are decoded from the bag with ``mcap_ros2``).
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,10 +27,11 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from structctl_ros.bag.reader import BagReader
-from structctl_ros.core.errors import BagError, ConfigError
+from structctl_ros.bag.errors import BagError
+from structctl_ros.core.errors import ConfigError
 
 __all__ = ["RerunTopics", "ActuatorComparison", "RerunResult", "rerun", "resolve_topic",
-           "write_csv", "write_plot", "format_table", "add_arguments", "run", "OPEN_LOOP_NOTE"]
+           "write_csv", "write_plot", "format_table", "OPEN_LOOP_NOTE"]
 
 NS_PER_S = 1_000_000_000
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -374,50 +374,3 @@ def format_table(result: RerunResult) -> str:
     lines.append("unmatched: " + (", ".join(f"{k}={v}" for k, v in bad.items()) or "none"))
     lines.append(f"NOTE: {result.note}")
     return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------------------
-# CLI: structctl bag rerun BAG --design DESIGN [--law NAME] [-o OUT] [--json]
-# --------------------------------------------------------------------------------------
-def add_arguments(parser) -> None:
-    """Options after ``bag`` and ``--design`` (registered by ``commands/bag.py``)."""
-    defaults = RerunTopics()
-    parser.add_argument("--law", default=None, help="law of the design (default: its default)")
-    parser.add_argument("-o", "--output", default=None,
-                        help="directory for rerun.csv and rerun.png (default: <bag>/rerun)")
-    parser.add_argument("--json", action="store_true", help="print the table as JSON")
-    parser.add_argument("--config", default=None,
-                        help="scenario YAML: also apply its actuator limits (as the live controller)")
-    for role in ("sensors", "applied", "command"):
-        parser.add_argument(f"--{role}-topic", default=getattr(defaults, role),
-                            help=f"{role} topic, full name or suffix (default: {getattr(defaults, role)!r})")
-
-
-def _default_output(bag) -> Path:
-    path = Path(bag)
-    return (path if path.is_dir() else path.parent) / "rerun"
-
-
-def run(args) -> int:
-    """``structctl bag rerun``; errors propagate to ``commands.bag.run`` (exit 2)."""
-    from structctl_ros.core.control.artifact import load_design
-
-    design = load_design(args.design)
-    saturation = None
-    if getattr(args, "config", None):
-        from structctl_ros.core.scenario import load_scenario
-
-        saturation = load_scenario(args.config).saturation_n
-    topics = RerunTopics(sensors=args.sensors_topic, applied=args.applied_topic,
-                         command=args.command_topic)
-    result = rerun(args.bag, design, law=args.law, topics=topics, saturation_n=saturation)
-    out = Path(args.output) if args.output else _default_output(args.bag)
-    csv_path = write_csv(result, out / "rerun.csv")
-    png_path = write_plot(result, out / "rerun.png")
-    if args.json:
-        doc = result.to_dict() | {"csv": str(csv_path), "png": str(png_path)}
-        print(json.dumps(doc, indent=2))
-    else:
-        print(format_table(result))
-        print(f"wrote {csv_path} and {png_path}")
-    return 0

@@ -2,33 +2,21 @@
 
 ``info BAG [--json]``, ``play BAG [--rate X] [--topics ...] [--remap FROM:=TO ...]
 [--loop] [--clock]``, ``record [--topics ...] [-o DIR]``, ``recover BAG``,
-``export BAG --topic T --format csv|npz [-o FILE]``, ``rerun BAG --design DESIGN``
-(implemented by :mod:`structctl_ros.bag.rerun` when present).
+``export BAG --topic T --format csv|npz [-o FILE]``, ``rerun BAG --design DESIGN [--law NAME]
+[-o OUT] [--json] [--config CONFIG] [--sensors-topic T] [--applied-topic T] [--command-topic T]``
+(the offline rerun of :mod:`structctl_ros.bag.rerun`).
 """
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 import time
-from types import ModuleType
+from pathlib import Path
 
 from structctl_ros.core.errors import StructCtlError
 
-__all__ = ["add_parser", "run", "format_info", "RERUN_MODULE"]
-
-RERUN_MODULE = "structctl_ros.bag.rerun"
-
-
-def _rerun_module() -> ModuleType | None:
-    """The rerun implementation, or None while it does not exist yet."""
-    try:
-        return importlib.import_module(RERUN_MODULE)
-    except ModuleNotFoundError as exc:
-        if exc.name != RERUN_MODULE:
-            raise
-        return None
+__all__ = ["add_parser", "run", "format_info"]
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -63,10 +51,24 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     rerun = sub.add_parser("rerun", help="re-run a recorded experiment offline with another design")
     rerun.add_argument("bag", help="bag directory")
     rerun.add_argument("--design", required=True, help="design artifact JSON")
-    module = _rerun_module()
-    if module is not None and hasattr(module, "add_arguments"):
-        module.add_arguments(rerun)
+    _add_rerun_arguments(rerun)
     return p
+
+
+def _add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``bag rerun`` after ``bag`` and ``--design``."""
+    from structctl_ros.bag.rerun import RerunTopics
+
+    defaults = RerunTopics()
+    parser.add_argument("--law", default=None, help="law of the design (default: its default)")
+    parser.add_argument("-o", "--output", default=None,
+                        help="directory for rerun.csv and rerun.png (default: <bag>/rerun)")
+    parser.add_argument("--json", action="store_true", help="print the table as JSON")
+    parser.add_argument("--config", default=None,
+                        help="scenario YAML: also apply its actuator limits (as the live controller)")
+    for role in ("sensors", "applied", "command"):
+        parser.add_argument(f"--{role}-topic", default=getattr(defaults, role),
+                            help=f"{role} topic, full name or suffix (default: {getattr(defaults, role)!r})")
 
 
 def _human_size(n: int) -> str:
@@ -157,13 +159,33 @@ def _export(args) -> int:
     return 0
 
 
+def _default_rerun_output(bag) -> Path:
+    path = Path(bag)
+    return (path if path.is_dir() else path.parent) / "rerun"
+
+
 def _rerun(args) -> int:
-    module = _rerun_module()
-    if module is None:
-        print(f"structctl bag rerun: not available yet ({RERUN_MODULE} is not installed)",
-              file=sys.stderr)
-        return 2
-    return int(module.run(args) or 0)
+    from structctl_ros.bag.rerun import RerunTopics, format_table, rerun, write_csv, write_plot
+    from structctl_ros.core.control.artifact import load_design
+
+    design = load_design(args.design)
+    saturation = None
+    if args.config:
+        from structctl_ros.core.scenario import load_scenario
+
+        saturation = load_scenario(args.config).saturation_n
+    topics = RerunTopics(sensors=args.sensors_topic, applied=args.applied_topic,
+                         command=args.command_topic)
+    result = rerun(args.bag, design, law=args.law, topics=topics, saturation_n=saturation)
+    out = Path(args.output) if args.output else _default_rerun_output(args.bag)
+    csv_path = write_csv(result, out / "rerun.csv")
+    png_path = write_plot(result, out / "rerun.png")
+    if args.json:
+        print(json.dumps(result.to_dict() | {"csv": str(csv_path), "png": str(png_path)}, indent=2))
+    else:
+        print(format_table(result))
+        print(f"wrote {csv_path} and {png_path}")
+    return 0
 
 
 _HANDLERS = {

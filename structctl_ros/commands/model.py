@@ -99,7 +99,7 @@ def model_summary(scenario, *, n_modes: int | None = None) -> dict:
     ``controllability_raw``, ``observability_raw``, ``actuators``, ``sensors``,
     ``config_sha256``.
     """
-    from ..core import analysis, modal, statespace
+    from ..core.model import analysis, modal, statespace
 
     model = scenario.structure
     n = model.n_dof

@@ -11,7 +11,7 @@ import enum
 from typing import Any, Iterator
 
 __all__ = ["StructCtlError", "Source", "ConfigError", "ModelError", "DesignError", "SimulationError",
-           "BagError", "describe", "DESCRIBE_MAX_CHARS"]
+           "describe", "DESCRIBE_MAX_CHARS"]
 
 
 class StructCtlError(Exception):
@@ -73,10 +73,6 @@ class DesignError(StructCtlError):
 
 class SimulationError(StructCtlError):
     """A simulation step received invalid input or diverged."""
-
-
-class BagError(StructCtlError):
-    """A bag could not be written, read or recovered."""
 
 
 #: longest rendering of a value in an error message (characters)

@@ -21,6 +21,7 @@ is the reference).
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 from typing import Iterable
@@ -28,7 +29,9 @@ from typing import Iterable
 from std_msgs.msg import String
 
 AUTHORITY_TOPIC = "command_authority"
-UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"   # the graph's name of an endpoint whose node is not known yet
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+GRAPH_REFRESH_S = 0.1   # the supervisor asks the graph for the command topic's writers at most this often
+HEARTBEAT_S = 0.1       # an unchanged authority is republished (the heartbeat) at most this often   # the graph's name of an endpoint whose node is not known yet
 MODES = ("armed", "safe", "disarmed")
 #: command_authority parameter: ``supervisor`` obeys the supervisor's authority, ``any``
 #: applies every well-formed command (an unsupervised bench run, no supervisor at all)
@@ -49,15 +52,17 @@ def message_gid(info) -> str:
         return ""
 
 
-def publisher_gids(node, topic: str) -> dict[str, str]:
-    """``fully qualified node name -> hex GID`` of every publisher on ``topic`` (resolved by ``node``)."""
-    out: dict[str, str] = {}
+def publisher_gids(node, topic: str) -> dict[str, frozenset[str]]:
+    """``fully qualified node name -> hex GIDs`` of the publishers on ``topic`` (resolved by
+    ``node``). A node may have several: a restarted process is a new writer, and the graph
+    lists the dead one until its lease expires."""
+    out: dict[str, set[str]] = {}
     for info in node.get_publishers_info_by_topic(node.resolve_topic_name(topic)):
         if info.node_name == UNKNOWN_NODE:
             continue   # discovered before its node's name: asked again later
         ns = info.node_namespace.rstrip("/")
-        out.setdefault(f"{ns}/{info.node_name}", gid_hex(info.endpoint_gid))
-    return out
+        out.setdefault(f"{ns}/{info.node_name}", set()).add(gid_hex(info.endpoint_gid))
+    return {name: frozenset(gids) for name, gids in out.items()}
 
 
 @dataclass(frozen=True)
@@ -153,7 +158,7 @@ class AuthorityGate:
 class AuthorityIssuer:
     """The supervisor's side: who may command, published as a latched heartbeat.
 
-    ``node`` is the supervisor (a :class:`~structctl_ros.nodes.common.StructNode`). The GIDs
+    ``node`` is the supervisor (a :class:`~structctl_ros.nodes.base.StructNode`). The GIDs
     come from the graph: the controller's publisher on ``command_topic`` (found again when the
     controller restarts: a new process has a new GID) and the supervisor's own (its zero
     command in safe mode)."""
@@ -166,17 +171,25 @@ class AuthorityIssuer:
         self.own_fqn = node.get_fully_qualified_name()
         self.timeout_s = float(timeout_s)
         self.pub = node.make_publisher(String, authority_topic, qos)
-        self.by_node: dict[str, str] = {}
+        self.by_node: dict[str, frozenset[str]] = {}
         self.by_gid: dict[str, str] = {}
         self.epoch = 0
         self.seq = 0
         self.mode = ""
         self.allowed: frozenset[str] = frozenset()
         self.reported: set[str] = set()
+        self._refreshed = -math.inf
+        self._published = -math.inf
 
-    def refresh_graph(self) -> None:
+    def refresh_graph(self, *, force: bool = False) -> None:
+        """Ask the graph for the command topic's publishers (at most every
+        ``GRAPH_REFRESH_S``: a flood of unknown writers must not make every message a query)."""
+        now = time.monotonic()
+        if not force and now - self._refreshed < GRAPH_REFRESH_S:
+            return
+        self._refreshed = now
         self.by_node = publisher_gids(self.node, self.command_topic)
-        self.by_gid.update({gid: name for name, gid in self.by_node.items()})
+        self.by_gid.update({gid: name for name, gids in self.by_node.items() for gid in gids})
 
     def node_of(self, gid: str) -> str | None:
         """The fully qualified node publishing with ``gid``; None while the graph does not
@@ -186,7 +199,7 @@ class AuthorityIssuer:
         return self.by_gid.get(gid)
 
     def is_own(self, gid: str) -> bool:
-        return self.by_node.get(self.own_fqn) == gid or self.node_of(gid) == self.own_fqn
+        return gid in self.by_node.get(self.own_fqn, ()) or self.node_of(gid) == self.own_fqn
 
     def is_controller(self, gid: str) -> bool:
         return self.node_of(gid) == self.controller_fqn
@@ -208,15 +221,19 @@ class AuthorityIssuer:
     def publish(self, mode: str) -> None:
         """Publish ``mode`` (``armed``/``safe``/``disarmed``) as the current authority; armed
         needs the controller's publisher in the graph, else it is withheld (disarmed)."""
-        controller = self.by_node.get(self.controller_fqn)
-        own = self.by_node.get(self.own_fqn)
-        if mode == "armed" and controller is None:
+        controller = self.by_node.get(self.controller_fqn, frozenset())
+        own = self.by_node.get(self.own_fqn, frozenset())
+        if mode == "armed" and not controller:
             mode = "disarmed"
-        allowed = frozenset({"armed": [controller], "safe": [own] if own else []}.get(mode, []))
+        allowed = {"armed": controller, "safe": own}.get(mode, frozenset())
+        now = time.monotonic()
         if (mode, allowed) != (self.mode, self.allowed):
             self.mode, self.allowed = mode, allowed
             self.epoch += 1
             self.node.get_logger().info(f"command authority {mode}: {sorted(allowed) or 'nobody'}")
+        elif now - self._published < HEARTBEAT_S:
+            return   # unchanged: the heartbeat need not be faster than HEARTBEAT_S
+        self._published = now
         self.seq += 1
         node = self.controller_fqn if mode == "armed" else (self.own_fqn if mode == "safe" else "")
         self.pub.publish(Authority(self.epoch, self.seq, mode, node, allowed, self.timeout_s).encode())

@@ -17,7 +17,7 @@ Started by ``structctl run --composed`` and by ``bench/live_chain.run_composed``
 """
 from __future__ import annotations
 
-from .common import main as node_main
+from .entry import main as node_main
 from .controller import ControllerNode
 from .estimator import EstimatorNode
 

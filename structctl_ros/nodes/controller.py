@@ -10,7 +10,7 @@ step as the offline ``core.sim.closed_loop``) is published on ``command`` (Joint
 of the answered measurement) and mirrored on ``command_array_topic`` (Float64MultiArray;
 empty = off). A failed update (exception or non-finite command) publishes a zero
 command, is counted (``update_failures``) and reported in diagnostics. Input stamps are
-checked against the node's ``StampReference`` (``common``; far-future -> ``future_stamp``).
+checked against the node's ``StampReference`` (:mod:`.stamps`; far-future -> ``future_stamp``).
 
 Local estimate input (composition, ``nodes.composed``): with
 :attr:`ControllerNode.local_estimate_input` set before configure, no subscription on
@@ -33,8 +33,13 @@ from std_msgs.msg import Float64MultiArray, String
 from structctl_ros.core.errors import ConfigError
 
 from .authority import AUTHORITY_POLICIES, AUTHORITY_TOPIC, AuthorityGate
-from .common import (NS_PER_S, STAMP_PARAMETERS, ChannelDecoder, JointStateEncoder, LoopTiming, ParamSpec, StructNode,
-                     check_rate, latched_qos, load_design_param, load_scenario_param, main as node_main)
+from .base import StructNode
+from .codecs import ChannelDecoder, JointStateEncoder
+from .entry import main as node_main
+from .params import STAMP_PARAMETERS, ParamSpec, load_design_param, load_scenario_param
+from .qos import latched_qos
+from .stamps import NS_PER_S
+from .timing import LoopTiming
 
 
 class ControllerNode(StructNode):
@@ -48,7 +53,8 @@ class ControllerNode(StructNode):
                              "empty = the design's default; settable at run time"),
         ParamSpec("command_array_topic", "", "std_msgs/Float64MultiArray mirror of the command (empty = off)"),
         ParamSpec("command_authority", "supervisor", "supervisor: deactivate when the supervisor's authority "
-                  "heartbeat is lost after arming this controller; any: no supervisor"),
+                  "heartbeat is lost after arming this controller; any: no supervisor",
+                  choices=AUTHORITY_POLICIES),
         ParamSpec("authority_topic", AUTHORITY_TOPIC, "latched std_msgs/String: the supervisor's command authority"),
         *STAMP_PARAMETERS,
     )
@@ -74,7 +80,6 @@ class ControllerNode(StructNode):
 
         sc = load_scenario_param(str(self.p("config_file")))
         design = load_design_param(str(self.p("design_file")), sc)
-        check_rate(float(self.p("rate_hz")), sc.dt_s)
         try:
             runtime = ControllerRuntime.from_design(design, law=str(self.p("law")) or None,
                                                     saturation_n=sc.saturation_n, with_estimator=False)
@@ -110,9 +115,6 @@ class ControllerNode(StructNode):
                       if "output" in {law.signal for law in self.runtime.laws.values()} else None)
         self.timing = LoopTiming(0.0 if bool(self.p("lockstep")) else sc.dt_s)
         policy = str(self.p("command_authority"))
-        if policy not in AUTHORITY_POLICIES:
-            raise ConfigError("command_authority", f"expected one of {list(AUTHORITY_POLICIES)}, got {policy!r}",
-                              source="parameter")
         self.gate = AuthorityGate(policy)
         if policy == "supervisor":
             self.make_subscription(String, str(self.p("authority_topic")), self.gate.on_message, latched_qos())

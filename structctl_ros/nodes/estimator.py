@@ -7,7 +7,7 @@ and ``xhat_k`` is published on ``estimate`` with the same stamp. With
 ``applied_topic: ""`` (hardware without force sensing) the last command seen on
 ``command_topic`` is used as ``u_{k-1}`` instead.
 
-Input stamps are checked against the node's ``StampReference`` (``common``): a stamp
+Input stamps are checked against the node's ``StampReference`` (:mod:`.stamps`): a stamp
 beyond the newest accepted one (or ``/clock`` in lockstep) by more than
 ``max_stamp_jump_periods`` samples is dropped as ``future_stamp``.
 
@@ -36,9 +36,12 @@ from sensor_msgs.msg import JointState
 
 from structctl_ros.core.errors import ConfigError
 
-from .common import (NS_PER_S, STAMP_PARAMETERS, ChannelDecoder, JointStateEncoder, LoopTiming,
-                     ParamSpec, RingStats, StructNode, check_rate, load_design_param, load_scenario_param,
-                     main as node_main)
+from .base import StructNode
+from .codecs import ChannelDecoder, JointStateEncoder
+from .entry import main as node_main
+from .params import STAMP_PARAMETERS, ParamSpec, load_design_param, load_scenario_param
+from .stamps import NS_PER_S
+from .timing import LoopTiming, RingStats
 
 
 class EstimatorNode(StructNode):
@@ -48,7 +51,7 @@ class EstimatorNode(StructNode):
     DESCRIPTION = ("State estimator: pairs sensors y_k with applied u_{k-1} (same stamp), "
                    "publishes the estimate xhat_k with the same stamp.")
     PARAMETERS = (
-        ParamSpec("pair_buffer", 64, "max. unpaired samples kept per topic (oldest evicted, counted)"),
+        ParamSpec("pair_buffer", 64, "max. unpaired samples kept per topic (oldest evicted, counted)", min=1),
         *STAMP_PARAMETERS,
     )
 
@@ -79,7 +82,6 @@ class EstimatorNode(StructNode):
 
         sc = load_scenario_param(str(self.p("config_file")))
         design = load_design_param(str(self.p("design_file")), sc)
-        check_rate(float(self.p("rate_hz")), sc.dt_s)
         runtime = ControllerRuntime.from_design(design)
         if runtime.estimator is None:
             raise ConfigError("design_file", f"design '{self.p('design_file')}' has no estimator "
@@ -88,8 +90,6 @@ class EstimatorNode(StructNode):
         self.runtime = runtime
         est = runtime.estimator
         self.buffer_max = int(self.p("pair_buffer"))
-        if self.buffer_max < 1:
-            raise ConfigError("pair_buffer", f"expected >= 1, got {self.buffer_max}", source="parameter")
         names_y = [s.name for s in sc.sensors]
         names_u = [a.name for a in sc.actuators]
         state_names = list(design.state_names) or [f"x{i}" for i in range(est.n_states)]

@@ -6,10 +6,10 @@ only), ``applied`` (``u_{k-1}``, the force held over the interval ending at ``t_
 ``sensors`` (``y_k = C x_k + D u_{k-1} + F w_k + v_k``) and ``truth`` (``x_k``); then it
 advances ``x_{k+1}`` with the command ``u_k`` held.
 
-Real-time mode: ticks at ``rate_hz * realtime_factor`` on absolute deadlines, run by the
-node's hot loop thread (``common.HotLoop``: wait for commands until just before the
-deadline, spin to it, publish from that thread); at each tick the latest command
-received is applied (ZOH). A command older than ``command_timeout_periods``
+Real-time mode: ticks at the config's sample rate times ``realtime_factor`` on absolute
+deadlines, run by the node's hot loop thread (:class:`~.hotloop.HotLoop`: wait for commands
+until just before the deadline, spin to it, publish from that thread); at each tick the
+latest command received is applied (ZOH). A command older than ``command_timeout_periods``
 samples is replaced by zero force (counted: ``command_timeouts``); a command that did not
 answer the previous sample in time is counted as ``late_commands``.
 
@@ -38,30 +38,37 @@ from std_msgs.msg import Bool, String
 from structctl_ros.core.errors import ConfigError
 
 from .authority import AUTHORITY_POLICIES, AUTHORITY_TOPIC, AuthorityGate, message_gid, publisher_gids
-from .common import (NS_PER_S, ChannelDecoder, JointStateEncoder, LoopTiming, ParamSpec, StructNode,
-                     check_rate, clock_qos, latched_qos, load_scenario_param, main as node_main,
-                     sample_stamp_ns, set_stamp)
+from .base import StructNode
+from .codecs import ChannelDecoder, JointStateEncoder
+from .entry import main as node_main
+from .params import ParamSpec, load_scenario_param
+from .qos import clock_qos, latched_qos
+from .stamps import NS_PER_S, sample_stamp_ns, set_stamp
+from .timing import LoopTiming
 
 
 class PlantSim(StructNode):
-    """Discrete plant stepping at ``rate_hz`` (real time) or in lockstep with the chain."""
+    """Discrete plant stepping at the config's sample rate (real time) or in lockstep with the chain."""
 
     NODE_NAME = "plant_sim"
     DESCRIPTION = ("Simulated flexible structure: publishes applied/sensors/truth per sample, "
                    "applies the actuator command (ZOH).")
     PARAMETERS = (
         ParamSpec("truth_topic", "truth", "JointState: plant state x_k (position)"),
-        ParamSpec("duration_s", 0.0, "run length; 0 = the config's duration (n_steps)"),
-        ParamSpec("command_timeout_periods", 5, "real time: command older than this many samples -> zero"),
-        ParamSpec("lockstep_timeout_s", 2.0, "lockstep: wall time to wait for a command -> zero force"),
-        ParamSpec("realtime_factor", 1.0, "real time: wall rate = rate_hz * realtime_factor"),
+        ParamSpec("duration_s", 0.0, "run length; 0 = the config's duration (n_steps)", min=0.0),
+        ParamSpec("command_timeout_periods", 5, "real time: command older than this many samples -> zero",
+                  min=1),
+        ParamSpec("lockstep_timeout_s", 2.0, "lockstep: wall time to wait for a command -> zero force",
+                  min=0.0, exclusive_min=True),
+        ParamSpec("realtime_factor", 1.0, "real time: wall rate = the config's sample rate * realtime_factor",
+                  min=0.0, exclusive_min=True),
         ParamSpec("wait_for", "", "comma-separated node names to await on ready_topic before sample 0"),
         ParamSpec("publish_truth", True, "publish the plant state on truth_topic"),
         ParamSpec("min_output_subscribers", 0, "before sample 0 wait for this many readers of "
                                                "applied_topic and sensors_topic (estimator, recorder)"),
         ParamSpec("command_authority", "supervisor", "supervisor: apply only commands of the publisher the "
                   "supervisor armed (nodes/authority.py), zero force without its heartbeat; any: every "
-                  "well-formed command (no supervisor)"),
+                  "well-formed command (no supervisor)", choices=AUTHORITY_POLICIES),
         ParamSpec("authority_topic", AUTHORITY_TOPIC, "latched std_msgs/String: the supervisor's command authority"),
     )
 
@@ -70,34 +77,18 @@ class PlantSim(StructNode):
         sc = load_scenario_param(str(self.p("config_file")))
         self.scenario = sc
         self.dt_s = sc.dt_s
-        check_rate(float(self.p("rate_hz")), sc.dt_s)
         duration = float(self.p("duration_s"))
-        if not np.isfinite(duration) or duration < 0:
-            raise ConfigError("duration_s", f"expected >= 0, got {duration}", source="parameter")
         n = sc.n_steps if duration == 0 else int(round(duration / sc.dt_s))
         if not 1 <= n <= sc.n_steps:
             raise ConfigError("duration_s", f"{duration} s gives {n} samples, outside 1..{sc.n_steps} "
                               f"(the config's duration is {sc.n_steps * sc.dt_s:g} s)", source="parameter")
         self.n = n
-        timeout_periods = int(self.p("command_timeout_periods"))
-        if timeout_periods < 1:
-            raise ConfigError("command_timeout_periods", f"expected >= 1, got {timeout_periods}",
-                              source="parameter")
-        self.timeout_periods = timeout_periods
+        self.timeout_periods = int(self.p("command_timeout_periods"))
         self.lockstep = bool(self.p("lockstep"))
         self.lockstep_timeout_ns = int(float(self.p("lockstep_timeout_s")) * NS_PER_S)
-        if self.lockstep_timeout_ns <= 0:
-            raise ConfigError("lockstep_timeout_s", f"expected > 0, got {self.p('lockstep_timeout_s')}",
-                              source="parameter")
-        factor = float(self.p("realtime_factor"))
-        if not np.isfinite(factor) or factor <= 0:
-            raise ConfigError("realtime_factor", f"expected > 0, got {factor}", source="parameter")
-        self.tick_period_s = sc.dt_s / factor
+        self.tick_period_s = sc.dt_s / float(self.p("realtime_factor"))
         self.wait_for = {s.strip() for s in str(self.p("wait_for")).split(",") if s.strip()}
         policy = str(self.p("command_authority"))
-        if policy not in AUTHORITY_POLICIES:
-            raise ConfigError("command_authority", f"expected one of {list(AUTHORITY_POLICIES)}, got {policy!r}",
-                              source="parameter")
         self.gate = AuthorityGate(policy)
 
         dss = sc.discrete
@@ -352,8 +343,9 @@ class PlantSim(StructNode):
         if self.foreign:
             if any(g not in self.foreign_names for g in self.foreign):
                 try:   # named while the graph still knows them (the final stats come after shutdown)
-                    self.foreign_names |= {gid: node for node, gid in
-                                           publisher_gids(self, str(self.p("command_topic"))).items()}
+                    self.foreign_names |= {gid: node for node, gids in
+                                           publisher_gids(self, str(self.p("command_topic"))).items()
+                                           for gid in gids}
                 except Exception:  # noqa: BLE001 - context already shut down
                     pass
             out["foreign_command_sources"] = ", ".join(f"{self.foreign_names.get(g, 'unnamed:' + g[:12])}={n}"

@@ -79,8 +79,8 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.qos import ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
-from structctl_ros.nodes.common import split_ros_args  # noqa: E402
-from structctl_ros.nodes.recorder import message_class, qos_for_playback  # noqa: E402
+from structctl_ros.nodes.bag_topics import message_class, qos_for_playback  # noqa: E402
+from structctl_ros.nodes.entry import split_ros_args  # noqa: E402
 
 
 class Player:

@@ -1,7 +1,7 @@
 """``recorder``: lifecycle node writing every run into a rosbag2-compatible MCAP bag.
 
-A :class:`~structctl_ros.nodes.common.StructNode` like every node of the suite: parameters
-from :class:`~structctl_ros.nodes.common.ParamSpec` s, a ``/diagnostics`` status (relative
+A :class:`~structctl_ros.nodes.base.StructNode` like every node of the suite: parameters
+from :class:`~structctl_ros.nodes.params.ParamSpec` s, a ``/diagnostics`` status (relative
 ``diagnostics``: ``<ns>/diagnostics`` under a namespace), ``<run_dir>/recorder.json`` final
 statistics on deactivate and at exit.
 
@@ -42,16 +42,17 @@ autostart : bool             configure and activate at process start (default tr
                              recorder records by itself; false: a lifecycle manager does it)
 
 The recorder's own parameters accept any type at declaration and are checked in configure
-(:func:`validate_parameters`: a wrong type fails the transition naming the parameter).
+(:data:`~.recorder_config.RECORDER_PARAMETERS`, ``dynamic_typing``: a wrong type fails the
+transition naming the parameter).
 
 Diagnostics: per recorded topic a key ``recorded <topic>`` with its message count
-(:func:`count_key`, read back with :func:`recorded_counts`), plus ``total``,
+(:func:`~.recorder_config.count_key`, read back with :func:`~.recorder_config.recorded_counts`), plus ``total``,
 ``write_errors`` and ``bag_dir``; level WARN once a message could not be written (it is
 missing from the bag), ERROR when configure failed. The ``/diagnostics`` topic itself is
 recorded only when listed in ``topics`` or, in discovery mode, once a node other than the
 recorder publishes on it (the recorder never records a topic only it publishes).
 
-Ingest: the subscriptions live on the node's :class:`~structctl_ros.nodes.common.HotLoop`
+Ingest: the subscriptions live on the node's :class:`~structctl_ros.nodes.hotloop.HotLoop`
 (own thread, raw wait set, every ready subscription drained per wake); lifecycle and
 parameter services and the timers stay on the executor. Typed subscriptions are created in
 list order: put the topics whose readers the publishers count (``sensors``, ``applied``,
@@ -62,245 +63,29 @@ from __future__ import annotations
 
 import argparse
 import functools
-import importlib
 import json
 import math
 import signal
-import struct
 import sys
 import time
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
-from structctl_ros.bag.writer import BagWriter, QosProfile
-from structctl_ros.core.errors import ConfigError, StructCtlError, describe
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-NODE_NAME = "recorder"
-DEFAULT_EXCLUDE = ("/rosout", "/parameter_events")
-COMPRESSIONS = ("none", "zstd", "lz4")
-COUNT_KEY_PREFIX = "recorded "
+from structctl_ros.bag.writer import BagWriter
+from structctl_ros.core.errors import StructCtlError
 
-
-@dataclass(frozen=True)
-class RecorderConfig:
-    """Validated recorder parameters."""
-
-    topics: tuple[str, ...]
-    typed_topics: tuple[tuple[str, str], ...]
-    exclude_topics: tuple[str, ...]
-    bag_dir: Path
-    compression: str
-    max_bag_size_bytes: int
-    max_bag_duration_s: float
-    chunk_size_bytes: int
-    queue_depth: int
-    discovery_period_s: float
-    stats_period_s: float
-    ready_topic: str = ""
-
-
-PARAMETER_DEFAULTS: dict[str, Any] = {
-    "topics": [],
-    "exclude_topics": list(DEFAULT_EXCLUDE),
-    "bag_dir": "",
-    "run_name": "",
-    "compression": "none",
-    "max_bag_size_bytes": 0,
-    "max_bag_duration_s": 0.0,
-    "chunk_size_bytes": 1024 * 1024,
-    "queue_depth": 1000,
-    "discovery_period_s": 1.0,
-    "stats_period_s": 1.0,
-    "ready_topic": "",
-}
-
-PARAMETER_DESCRIPTIONS: dict[str, str] = {
-    "topics": "topics to record (NAME: once discovered; NAME:pkg/msg/Type: subscribed at "
-              "activation); empty = every discovered topic",
-    "exclude_topics": "topics never recorded",
-    "bag_dir": "bag directory (new or empty); empty = bags/<run_name or UTC timestamp>",
-    "run_name": "names the default bag directory",
-    "compression": "MCAP chunk compression: none | zstd | lz4",
-    "max_bag_size_bytes": "start a new file at this size (0 = never)",
-    "max_bag_duration_s": "start a new file after this long (0 = never)",
-    "chunk_size_bytes": "MCAP chunk size; each finished chunk is flushed to disk",
-    "queue_depth": "KEEP_LAST depth of the recording subscriptions",
-    "discovery_period_s": "period of the discovery of untyped topics",
-    "stats_period_s": "period of the counts report on /diagnostics (the shorter of this and "
-                      "diagnostics_period_s applies)",
-    "ready_topic": "latched std_msgs/String: the recorder's name once its typed subscriptions "
-                   "exist; empty = no announcement",
-}
-
-
-def default_bag_dir(run_name: str) -> Path:
-    """``bags/<run_name>`` or ``bags/<UTC timestamp>``."""
-    name = run_name or time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    return Path("bags") / name
-
-
-def count_key(topic: str) -> str:
-    """Diagnostics key of the message count of ``topic``."""
-    return COUNT_KEY_PREFIX + topic
-
-
-def recorded_counts(values: Mapping[str, str]) -> dict[str, int]:
-    """Per-topic counts (topic -> messages) from the key/values of a recorder status."""
-    return {k[len(COUNT_KEY_PREFIX):]: int(v) for k, v in values.items()
-            if k.startswith(COUNT_KEY_PREFIX)}
-
-
-def _number(raw: dict[str, Any], name: str, kind: type, *, minimum: float) -> Any:
-    value = raw[name]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(name, f"expected a number, got {describe(value)}", source="parameter")
-    if kind is int and float(value) != int(value):
-        raise ConfigError(name, f"expected an integer, got {describe(value)}", source="parameter")
-    if value < minimum:
-        raise ConfigError(name, f"expected >= {minimum}, got {describe(value)}", source="parameter")
-    return kind(value)
-
-
-def _names(raw: dict[str, Any], name: str) -> tuple[str, ...]:
-    value = raw[name]
-    if value is None or value == "":
-        return ()
-    if isinstance(value, str):
-        value = [value]
-    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-        raise ConfigError(name, f"expected a list of topic names, got {describe(value)}",
-                          source="parameter")
-    return tuple(v for v in value if v)
-
-
-def validate_parameters(raw: dict[str, Any]) -> RecorderConfig:
-    """Check raw parameter values; :class:`ConfigError` names the bad one."""
-    compression = raw["compression"]
-    if compression not in COMPRESSIONS:
-        raise ConfigError("compression", f"expected one of {', '.join(COMPRESSIONS)}, "
-                          f"got {describe(compression)}", source="parameter")
-    for key in ("bag_dir", "run_name", "ready_topic"):
-        if not isinstance(raw[key], str):
-            raise ConfigError(key, f"expected a string, got {describe(raw[key])}",
-                              source="parameter")
-    bag_dir = Path(raw["bag_dir"]) if raw["bag_dir"] else default_bag_dir(raw["run_name"])
-    if bag_dir.exists() and (not bag_dir.is_dir() or any(bag_dir.iterdir())):
-        raise ConfigError("bag_dir", f"expected a new or empty directory, '{bag_dir}' "
-                          "exists with content", source="parameter")
-    untyped, typed = split_topics(_names(raw, "topics"))
-    return RecorderConfig(
-        topics=untyped,
-        typed_topics=typed,
-        exclude_topics=_names(raw, "exclude_topics"),
-        bag_dir=bag_dir,
-        compression=compression,
-        max_bag_size_bytes=_number(raw, "max_bag_size_bytes", int, minimum=0),
-        max_bag_duration_s=_number(raw, "max_bag_duration_s", float, minimum=0.0),
-        chunk_size_bytes=_number(raw, "chunk_size_bytes", int, minimum=1),
-        queue_depth=_number(raw, "queue_depth", int, minimum=1),
-        discovery_period_s=_number(raw, "discovery_period_s", float, minimum=0.01),
-        stats_period_s=_number(raw, "stats_period_s", float, minimum=0.01),
-        ready_topic=raw["ready_topic"],
-    )
-
-
-def split_topics(entries: Sequence[str]) -> tuple[tuple[str, ...], tuple[tuple[str, str], ...]]:
-    """``topics`` entries -> (bare names, ``(name, pkg/msg/Type)`` pairs in order)."""
-    bare, typed = [], []
-    for entry in entries:
-        name, sep, msg_type = entry.partition(":")
-        if not sep:
-            bare.append(entry)
-        elif not name or msg_type.count("/") != 2:
-            raise ConfigError("topics", f"expected NAME or NAME:pkg/msg/Type, got {entry!r}",
-                              source="parameter")
-        else:
-            typed.append((name, msg_type))
-    return tuple(bare), tuple(typed)
-
-
-def header_stamp_ns(data: bytes) -> int:
-    """Stamp of a CDR message whose first field is ``std_msgs/Header`` (0 if unreadable)."""
-    if len(data) < 12:
-        return 0
-    fmt = "<iI" if data[1] & 1 else ">iI"
-    sec, nsec = struct.unpack_from(fmt, data, 4)
-    return sec * 1_000_000_000 + nsec if sec >= 0 else 0
-
-
-# --------------------------------------------------------------------- rclpy side
-import rclpy  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
-from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import (  # noqa: E402
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-)
-from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
-
-from structctl_ros.nodes.common import (  # noqa: E402
-    NS_PER_S,
-    ParamSpec,
-    StructNode,
-    format_usage,
-    split_ros_args,
-    steady_clock,
-)
-
-
-def _rmw_time(duration: Any) -> tuple[int, int]:
-    ns = int(duration.nanoseconds)
-    return ns // 1_000_000_000, ns % 1_000_000_000
-
-
-def qos_to_bag(qos: QoSProfile) -> QosProfile:
-    """rclpy QoS profile -> bag :class:`QosProfile` (rosbag2 v9 vocabulary)."""
-    def name(policy: Any) -> str:
-        return policy.name.lower()
-
-    return QosProfile(
-        history=name(qos.history),
-        depth=int(qos.depth),
-        reliability=name(qos.reliability),
-        durability=name(qos.durability),
-        deadline=_rmw_time(qos.deadline),
-        lifespan=_rmw_time(qos.lifespan),
-        liveliness=name(qos.liveliness),
-        liveliness_lease_duration=_rmw_time(qos.liveliness_lease_duration),
-        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions),
-    )
-
-
-def qos_for_playback(profiles: Sequence[QosProfile], *, depth: int) -> QoSProfile:
-    """Publisher QoS reproducing recorded offers: reliability and durability of the
-    first profile (reliable / volatile if none), keep_last ``depth``."""
-    reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
-    if profiles:
-        if profiles[0].reliability == "best_effort":
-            reliability = ReliabilityPolicy.BEST_EFFORT
-        if profiles[0].durability == "transient_local":
-            durability = DurabilityPolicy.TRANSIENT_LOCAL
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=reliability, durability=durability)
-
-
-def message_class(msg_type: str) -> Any:
-    """Import the Python class of ``pkg/msg/Type``."""
-    pkg, _, name = msg_type.replace("/msg/", "/").partition("/")
-    try:
-        return getattr(importlib.import_module(f"{pkg}.msg"), name)
-    except (ImportError, AttributeError):
-        raise ConfigError("topic type", f"expected an importable message type, got {msg_type!r}",
-                          source="ros") from None
-
-
-def _has_header(cls: Any) -> bool:
-    fields = list(cls.get_fields_and_field_types().items())
-    return bool(fields) and fields[0] == ("header", "std_msgs/Header")
+from .bag_topics import has_header, header_stamp_ns, message_class, qos_to_bag
+from .base import StructNode
+from .entry import format_usage, split_ros_args
+from .params import ParamSpec
+from .recorder_config import (COMPRESSIONS, NODE_NAME, PARAMETER_DEFAULTS, RECORDER_PARAMETERS, RecorderConfig,
+                              count_key, validate_parameters)
+from .stamps import NS_PER_S, steady_clock
 
 
 class RecorderNode(StructNode):
@@ -309,8 +94,7 @@ class RecorderNode(StructNode):
     NODE_NAME = NODE_NAME
     DESCRIPTION = ("Recorder: writes the listed (or every discovered) topic into a "
                    "rosbag2-compatible MCAP bag; counts per topic on /diagnostics.")
-    PARAMETERS = tuple(ParamSpec(key, default, PARAMETER_DESCRIPTIONS[key])
-                       for key, default in PARAMETER_DEFAULTS.items()) + (
+    PARAMETERS = RECORDER_PARAMETERS + (
         ParamSpec("autostart", True, "configure and activate at process start (false: wait for a "
                                      "lifecycle manager, e.g. the supervisor)"),
     )
@@ -330,14 +114,6 @@ class RecorderNode(StructNode):
         self._discovery_timer: Any = None
         self._recording = False
         self._apply_stats_period()
-
-    def declare_parameter(self, name: str, value: Any = None, descriptor: Any = None,
-                          ignore_override: bool = False) -> Any:
-        """The recorder's own parameters take any type (:func:`validate_parameters` checks
-        them in configure, so a wrong type fails the transition instead of the process)."""
-        if descriptor is None and name in PARAMETER_DEFAULTS:
-            descriptor = ParameterDescriptor(dynamic_typing=True)
-        return super().declare_parameter(name, value, descriptor, ignore_override)
 
     def _apply_stats_period(self) -> None:
         """Report the counts every ``stats_period_s`` when that is shorter than the common
@@ -512,7 +288,7 @@ class RecorderNode(StructNode):
         self._add_subscription(name, cls, msg_type, qos)
 
     def _add_subscription(self, name: str, cls: Any, msg_type: str, qos: QoSProfile) -> None:
-        self._stamped[name] = _has_header(cls)
+        self._stamped[name] = has_header(cls)
         self._types[name] = msg_type
         self._subs[name] = self.hot_loop.subscribe(
             cls, name, functools.partial(self._on_message, name), qos, raw=True)

@@ -26,135 +26,20 @@ import math
 import os
 import signal
 import subprocess
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
 
 import numpy as np
 
 from structctl_ros.core.errors import SimulationError
+from structctl_ros.suite.composition import (NODES, RECORDER, autostarts, process_order, supervisor_params,
+                                             write_params)
+from structctl_ros.suite.probe import NS, WAIT_S, Probe
+from structctl_ros.suite.processes import node_environment, start_node, stop_processes
 
-NS = 1_000_000_000
-WAIT_S = 90.0   # upper bound of every wait (a hang guard, never a pass/fail threshold)
-
-
-# ------------------------------------------------------------------------------ probe
-class Probe:
-    """Test-side ROS node recording the suite (thread-spun; read its lists at any time)."""
-
-    def __init__(self, domain_id: int, dt_s: float) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import JointState
-
-        self.dt_s = dt_s
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=int(domain_id))
-        self.node = rclpy.create_node("structctl_drill_probe", context=self.context)
-        rel = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
-        self.samples: dict[str, list[tuple[float, int, tuple[float, ...]]]] = {
-            "sensors": [], "applied": [], "command": [], "estimate": []}
-        for topic, fld in (("sensors", "position"), ("applied", "effort"), ("command", "effort"),
-                           ("estimate", "position")):
-            self.node.create_subscription(JointState, f"/{topic}", lambda m, t=topic, f=fld: self._on_js(t, f, m),
-                                          rel)
-        self.supervisor: dict[str, str] = {}
-        self.states: list[tuple[float, str]] = []
-        self.faults: dict[tuple, dict] = {}
-        self.node_diag: dict[str, tuple[float, dict[str, str], int]] = {}
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag,
-                                      QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-        self._pubs: dict[str, Any] = {}
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._lock = threading.Lock()
-        self._stop = False
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop and self.context.ok():
-            try:
-                with self._lock:
-                    self.executor.spin_once(timeout_sec=0.02)
-            except Exception:  # noqa: BLE001 - shutting down
-                return
-
-    def _on_js(self, topic: str, fld: str, msg) -> None:
-        stamp = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
-        self.samples[topic].append((time.monotonic(), stamp, tuple(getattr(msg, fld))))
-
-    def _on_diag(self, msg) -> None:
-        t = time.monotonic()
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
-            name = st.name.lstrip("/")
-            self.node_diag[name] = (t, values, level)
-            if name == "supervisor":
-                self.supervisor = values
-                state = values.get("supervisor_state")
-                if state and (not self.states or self.states[-1][1] != state):
-                    self.states.append((t, state))
-                try:
-                    for f in json.loads(values.get("faults", "[]")):
-                        self.faults[(f["kind"], f["source"], f["t_s"])] = f
-                except (ValueError, KeyError, TypeError):
-                    pass
-
-    # ---- queries -----------------------------------------------------------------------
-    def k(self, stamp_ns: int) -> int:
-        return int(round(stamp_ns / (self.dt_s * NS)))
-
-    def last_k(self, topic: str = "sensors") -> int:
-        s = self.samples[topic]
-        return self.k(s[-1][1]) if s else -1
-
-    def state(self) -> str | None:
-        return self.supervisor.get("supervisor_state")
-
-    def diag(self, node: str) -> dict[str, str]:
-        entry = self.node_diag.get(node)
-        return {} if entry is None else entry[1]
-
-    def wait(self, cond: Callable[[], Any], what: str, timeout_s: float = WAIT_S) -> Any:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            value = cond()
-            if value:
-                return value
-            time.sleep(0.01)
-        raise SimulationError(f"drill: timed out after {timeout_s:g} s waiting for {what}")
-
-    def faults_since(self, t0: float, sources: tuple[str, ...] = ()) -> list[dict]:
-        out = [f for f in self.faults.values() if f["t_s"] >= t0 and (not sources or f["source"] in sources)]
-        return sorted(out, key=lambda f: f["t_s"])
-
-    # ---- publishing --------------------------------------------------------------------
-    def publisher(self, msg_type, topic: str):
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-        if topic not in self._pubs:
-            with self._lock:
-                self._pubs[topic] = self.node.create_publisher(
-                    msg_type, topic, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-        return self._pubs[topic]
-
-    def close(self) -> None:
-        import rclpy
-
-        self._stop = True
-        self._thread.join(timeout=5)
-        try:
-            self.executor.shutdown()
-            self.node.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=self.context)
+#: what the drill probe records: JointState topic -> the field holding the values
+RECORDED = {"sensors": "position", "applied": "effort", "command": "effort", "estimate": "position"}
 
 
 # ------------------------------------------------------------------------------ suite
@@ -180,8 +65,6 @@ class Drill:
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     def start(self) -> "Drill":
-        from structctl_ros.commands.run import (NODES, RECORDER, SUPERVISOR, node_environment, start_node,
-                                                supervisor_params, write_params)
         from structctl_ros.core.scenario import load_scenario
         from structctl_ros.core.control.artifact import save_design
         from structctl_ros.core.control.from_scenario import design_for_scenario
@@ -206,12 +89,13 @@ class Drill:
                                    bag_dir=str(self.bag_dir) if self.bag_dir else None,
                                    supervisor=sup if self.supervised else None, extra=extra)
         self.env = node_environment(self.domain_id)
-        self.probe = Probe(int(self.env["ROS_DOMAIN_ID"]), sc.dt_s)
+        self.probe = Probe("structctl_drill_probe", domain_id=int(self.env["ROS_DOMAIN_ID"]), dt_s=sc.dt_s)
+        self.probe.record(RECORDED)
         self._start_node = lambda node, autostart=False, tag="": start_node(
             node, self.params, self.run_dir, self.env, autostart=autostart, log_name=node + tag)
-        order = ([RECORDER] if self.bag_dir else []) + self.nodes + ([SUPERVISOR] if self.supervised else [])
-        for node in order:
-            self.procs[node] = self._start_node(node, autostart=node == SUPERVISOR or not self.supervised)
+        for node in process_order(self.nodes, bag=self.bag_dir is not None, supervised=self.supervised,
+                                  composed=False):
+            self.procs[node] = self._start_node(node, autostart=autostarts(node, supervised=self.supervised))
         return self
 
     # ---- process control ---------------------------------------------------------------
@@ -233,8 +117,6 @@ class Drill:
         return self.procs[node].poll() is None
 
     def close(self) -> dict[str, int | None]:
-        from structctl_ros.commands.run import stop_processes
-
         try:
             self.probe.close()
         finally:
@@ -431,27 +313,11 @@ def drill_nan_flood(drill: Drill, n: int = 200, rate_factor: float = 10.0) -> di
     out["plant_kept_stepping"] = p.last_k() > k_start
     out["safe_applied"] = p.state() == "safe_mode" or out["plant_dropped_non_finite"] >= n
     t1 = time.monotonic()
-    out["arm_reply"] = call_trigger(p, "/supervisor/arm")
+    out["arm_reply"] = p.trigger("/supervisor/arm", timeout_s=30.0)
     out |= recovery(drill, t1)
     out |= response(p, drill.scenario)
     out["arm_to_running_s"] = out.pop("recovery_s")
     return out
-
-
-def call_trigger(probe: Probe, service: str, timeout_s: float = 30.0) -> str:
-    from std_srvs.srv import Trigger
-
-    with probe._lock:
-        client = probe.node.create_client(Trigger, service)
-    try:
-        probe.wait(client.service_is_ready, f"service {service}", timeout_s)
-        future = client.call_async(Trigger.Request())
-        probe.wait(future.done, f"reply of {service}", timeout_s)
-        res = future.result()
-        return f"{'ok' if res.success else 'refused'}: {res.message}"
-    finally:
-        with probe._lock:
-            probe.node.destroy_client(client)
 
 
 def write_figures(path: Path, figures: dict) -> Path:

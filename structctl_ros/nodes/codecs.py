@@ -1,0 +1,185 @@
+"""Message <-> array: JointState decoding with validation and drop counters, and encoding.
+
+Every data topic is a ``sensor_msgs/JointState`` with fixed channel names and one value
+field. :class:`ChannelDecoder` turns a message (or its serialized form) into a float64
+array or drops it, counted per reason in the node's :class:`DropCounter`;
+:class:`JointStateEncoder` writes the serialized message (:mod:`.cdr`) of one sample.
+"""
+from __future__ import annotations
+
+import array
+from typing import Any, Sequence
+
+import numpy as np
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+
+from . import cdr
+from .stamps import StampReference, set_stamp, stamp_to_ns
+
+DROP_REASONS = ("non_finite", "wrong_length", "unknown_name", "stale_stamp", "future_stamp", "malformed")
+
+
+class DropCounter:
+    """Counts dropped messages per reason (:data:`DROP_REASONS`)."""
+
+    def __init__(self) -> None:
+        self.counts = {reason: 0 for reason in DROP_REASONS}
+
+    def drop(self, reason: str) -> None:
+        self.counts[reason] += 1
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def as_dict(self, prefix: str = "dropped_") -> dict[str, int]:
+        out = {f"{prefix}{k}": v for k, v in self.counts.items()}
+        out[f"{prefix}total"] = self.total
+        return out
+
+
+class ChannelDecoder:
+    """Validate a JointState-like message and extract one field as an array.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Expected channel names, in the order of the returned array.
+    field : {"position", "velocity", "effort"}
+        Message field holding the values.
+    counter : DropCounter
+        Shared drop counter of the node.
+
+    Notes
+    -----
+    The message names must be the expected list in order (fast path), or a
+    permutation of it (values are re-ordered by name); an empty name list is
+    accepted as positional. A name that is not expected -> ``unknown_name``; a value
+    count different from the expected count (or from the name count) ->
+    ``wrong_length``; any NaN/inf -> ``non_finite``; a stamp not newer than the last
+    accepted one -> ``stale_stamp``; a stamp later than ``now_ns`` (when given; else
+    ``reference.limit_ns()`` of a shared :class:`StampReference`) -> ``future_stamp``.
+    An accepted stamp advances the ``reference``.
+
+    ``msg`` is a JointState or its serialized form (``bytes`` from a ``raw=True``
+    subscription: the hot data path). Serialized messages are read in place
+    (:mod:`.cdr`); their name list is compared as bytes with the expected one, and
+    only decoded when it differs. Bytes that are not a readable JointState ->
+    ``malformed``. After a ``non_finite`` drop, :attr:`rejected_values` holds the
+    offending values.
+    """
+
+    def __init__(self, names: Sequence[str], *, field: str, counter: DropCounter,
+                 reference: StampReference | None = None) -> None:
+        self.names = tuple(str(n) for n in names)
+        self.field = field
+        self.counter = counter
+        self.reference = reference
+        self._index = {n: i for i, n in enumerate(self.names)}
+        self._perm_cache: dict[tuple[str, ...], np.ndarray] = {}
+        self.last_stamp_ns: int | None = None
+        self.accepted = 0
+        self.rejected_values: np.ndarray | None = None
+        self._names_section = cdr.JointStateTemplate(self.names, field=field).names_section
+
+    def reset(self) -> None:
+        self.last_stamp_ns = None
+
+    def _permutation(self, msg_names: tuple[str, ...]) -> np.ndarray | None:
+        perm = self._perm_cache.get(msg_names)
+        if perm is None:
+            if any(n not in self._index for n in msg_names):
+                return None
+            if len(set(msg_names)) != len(msg_names):
+                return None
+            perm = np.array([self._index[n] for n in msg_names], dtype=np.intp)
+            if len(self._perm_cache) < 16:
+                self._perm_cache[msg_names] = perm
+        return perm
+
+    def _fields(self, msg) -> tuple[int, int, "tuple[str, ...] | None", Any] | None:
+        """``(stamp_ns, value count, names or None when they are the expected ones,
+        value source)`` of a message or its serialized form; None: malformed."""
+        if isinstance(msg, (bytes, bytearray, memoryview)):
+            parsed = cdr.parse_joint_state(msg)
+            if parsed is None:
+                try:
+                    msg = deserialize_message(bytes(msg), JointState)
+                except Exception:  # noqa: BLE001 - not a JointState at all
+                    return None
+            else:
+                names = None if parsed.names_bytes() == self._names_section else parsed.names()
+                return parsed.stamp_ns, parsed.count(self.field), names, parsed
+        names = tuple(msg.name)
+        return (stamp_to_ns(msg.header.stamp), len(getattr(msg, self.field)),
+                None if names == self.names else names, msg)
+
+    def _values(self, source) -> np.ndarray:
+        if isinstance(source, cdr.ParsedJointState):
+            return source.values(self.field)
+        return np.array(getattr(source, self.field), dtype=np.float64)
+
+    def decode(self, msg, *, now_ns: int | None = None) -> tuple[int, np.ndarray] | None:
+        """Return ``(stamp_ns, values)`` (a fresh float64 array) or None (counted)."""
+        fields = self._fields(msg)
+        if fields is None:
+            self.counter.drop("malformed")
+            return None
+        stamp, count, msg_names, source = fields
+        n_expected = len(self.names)
+        if count != n_expected:
+            self.counter.drop("wrong_length")
+            return None
+        values = self._values(source)
+        if msg_names is not None and len(msg_names):
+            key = msg_names
+            if len(key) != n_expected:
+                self.counter.drop("wrong_length")
+                return None
+            perm = self._permutation(key)
+            if perm is None:
+                self.counter.drop("unknown_name")
+                return None
+            ordered = np.empty_like(values)
+            ordered[perm] = values
+            values = ordered
+        if not np.all(np.isfinite(values)):
+            self.rejected_values = values
+            self.counter.drop("non_finite")
+            return None
+        if self.last_stamp_ns is not None and stamp <= self.last_stamp_ns:
+            self.counter.drop("stale_stamp")
+            return None
+        if now_ns is None and self.reference is not None:
+            now_ns = self.reference.limit_ns()
+        if now_ns is not None and stamp > now_ns:
+            self.counter.drop("future_stamp")
+            return None
+        self.last_stamp_ns = stamp
+        self.accepted += 1
+        if self.reference is not None:
+            self.reference.accept(stamp)
+        return stamp, values
+
+
+class JointStateEncoder:
+    """Serialized JointState (``bytes`` for ``Publisher.publish``) with fixed names and one
+    value field (:class:`.cdr.JointStateTemplate`); :meth:`message` gives the same as a
+    message object."""
+
+    def __init__(self, names: Sequence[str], *, field: str) -> None:
+        self.template = cdr.JointStateTemplate(names, field=field)
+        self.names = self.template.names
+        self.field = field
+
+    def encode(self, stamp_ns: int, values: np.ndarray) -> bytes:
+        """Serialized message, shape of ``values``: ``(len(names),)``."""
+        return self.template.encode(stamp_ns, values)
+
+    def message(self, stamp_ns: int, values: np.ndarray) -> JointState:
+        msg = JointState()
+        msg.name = list(self.names)
+        set_stamp(msg.header.stamp, stamp_ns)
+        setattr(msg, self.field, array.array("d", np.ascontiguousarray(values, dtype=np.float64).tobytes()))
+        return msg

@@ -1,0 +1,139 @@
+"""The recorder's parameters (one :class:`~.params.ParamSpec` each), their validation and
+the per-topic counts it reports on ``/diagnostics``.
+
+No rclpy here: ``structctl bag record`` and the tests validate parameters without ROS.
+The recorder's own parameters take any type at declaration (``dynamic_typing``): a wrong
+type fails ``configure`` naming the parameter, not the process.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from structctl_ros.core.errors import ConfigError, describe
+
+from .params import ParamSpec
+
+NODE_NAME = "recorder"
+DEFAULT_EXCLUDE = ("/rosout", "/parameter_events")
+COMPRESSIONS = ("none", "zstd", "lz4")
+COUNT_KEY_PREFIX = "recorded "
+
+#: the recorder's own parameters (besides the common ones of every node)
+RECORDER_PARAMETERS = (
+    ParamSpec("topics", [], "topics to record (NAME: once discovered; NAME:pkg/msg/Type: subscribed at "
+                            "activation); empty = every discovered topic", dynamic_typing=True),
+    ParamSpec("exclude_topics", list(DEFAULT_EXCLUDE), "topics never recorded", dynamic_typing=True),
+    ParamSpec("bag_dir", "", "bag directory (new or empty); empty = bags/<run_name or UTC timestamp>",
+              dynamic_typing=True),
+    ParamSpec("run_name", "", "names the default bag directory", dynamic_typing=True),
+    ParamSpec("compression", "none", "MCAP chunk compression", choices=COMPRESSIONS, dynamic_typing=True),
+    ParamSpec("max_bag_size_bytes", 0, "start a new file at this size (0 = never)", min=0,
+              dynamic_typing=True),
+    ParamSpec("max_bag_duration_s", 0.0, "start a new file after this long (0 = never)", min=0.0,
+              dynamic_typing=True),
+    ParamSpec("chunk_size_bytes", 1024 * 1024, "MCAP chunk size; each finished chunk is flushed to disk",
+              min=1, dynamic_typing=True),
+    ParamSpec("queue_depth", 1000, "KEEP_LAST depth of the recording subscriptions", min=1,
+              dynamic_typing=True),
+    ParamSpec("discovery_period_s", 1.0, "period of the discovery of untyped topics", min=0.01,
+              dynamic_typing=True),
+    ParamSpec("stats_period_s", 1.0, "period of the counts report on /diagnostics (the shorter of this "
+                                     "and diagnostics_period_s applies)", min=0.01, dynamic_typing=True),
+    ParamSpec("ready_topic", "", "latched std_msgs/String: the recorder's name once its typed "
+                                 "subscriptions exist; empty = no announcement", dynamic_typing=True),
+)
+
+#: name -> default of :data:`RECORDER_PARAMETERS` (the values of an unset parameter)
+PARAMETER_DEFAULTS: dict[str, Any] = {
+    spec.name: list(spec.default) if isinstance(spec.default, list) else spec.default
+    for spec in RECORDER_PARAMETERS}
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """Validated recorder parameters."""
+
+    topics: tuple[str, ...]
+    typed_topics: tuple[tuple[str, str], ...]
+    exclude_topics: tuple[str, ...]
+    bag_dir: Path
+    compression: str
+    max_bag_size_bytes: int
+    max_bag_duration_s: float
+    chunk_size_bytes: int
+    queue_depth: int
+    discovery_period_s: float
+    stats_period_s: float
+    ready_topic: str = ""
+
+
+def default_bag_dir(run_name: str) -> Path:
+    """``bags/<run_name>`` or ``bags/<UTC timestamp>``."""
+    name = run_name or time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    return Path("bags") / name
+
+
+def count_key(topic: str) -> str:
+    """Diagnostics key of the message count of ``topic``."""
+    return COUNT_KEY_PREFIX + topic
+
+
+def recorded_counts(values: Mapping[str, str]) -> dict[str, int]:
+    """Per-topic counts (topic -> messages) from the key/values of a recorder status."""
+    return {k[len(COUNT_KEY_PREFIX):]: int(v) for k, v in values.items()
+            if k.startswith(COUNT_KEY_PREFIX)}
+
+
+def _names(raw: dict[str, Any], name: str) -> tuple[str, ...]:
+    value = raw[name]
+    if value is None or value == "":
+        return ()
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(name, f"expected a list of topic names, got {describe(value)}",
+                          source="parameter")
+    return tuple(v for v in value if v)
+
+
+def validate_parameters(raw: dict[str, Any]) -> RecorderConfig:
+    """Check raw parameter values (name -> value of every :data:`RECORDER_PARAMETERS` entry)
+    against their specs; :class:`ConfigError` names the bad one."""
+    value = {spec.name: spec.check(raw[spec.name]) for spec in RECORDER_PARAMETERS}
+    bag_dir = Path(value["bag_dir"]) if value["bag_dir"] else default_bag_dir(value["run_name"])
+    if bag_dir.exists() and (not bag_dir.is_dir() or any(bag_dir.iterdir())):
+        raise ConfigError("bag_dir", f"expected a new or empty directory, '{bag_dir}' "
+                          "exists with content", source="parameter")
+    untyped, typed = split_topics(_names(value, "topics"))
+    return RecorderConfig(
+        topics=untyped,
+        typed_topics=typed,
+        exclude_topics=_names(value, "exclude_topics"),
+        bag_dir=bag_dir,
+        compression=value["compression"],
+        max_bag_size_bytes=value["max_bag_size_bytes"],
+        max_bag_duration_s=value["max_bag_duration_s"],
+        chunk_size_bytes=value["chunk_size_bytes"],
+        queue_depth=value["queue_depth"],
+        discovery_period_s=value["discovery_period_s"],
+        stats_period_s=value["stats_period_s"],
+        ready_topic=value["ready_topic"],
+    )
+
+
+def split_topics(entries: Sequence[str]) -> tuple[tuple[str, ...], tuple[tuple[str, str], ...]]:
+    """``topics`` entries -> (bare names, ``(name, pkg/msg/Type)`` pairs in order)."""
+    bare, typed = [], []
+    for entry in entries:
+        name, sep, msg_type = entry.partition(":")
+        if not sep:
+            bare.append(entry)
+        elif not name or msg_type.count("/") != 2:
+            raise ConfigError("topics", f"expected NAME or NAME:pkg/msg/Type, got {entry!r}",
+                              source="parameter")
+        else:
+            typed.append((name, msg_type))
+    return tuple(bare), tuple(typed)

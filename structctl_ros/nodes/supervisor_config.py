@@ -1,0 +1,106 @@
+"""The supervisor's parameters (one :class:`~.params.ParamSpec` each) and what its
+configure derives from them and the scenario: the watched topics, the signal limits and
+the channel names of each data topic.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from structctl_ros.core.errors import ConfigError
+from structctl_ros.core.supervision import SAFE_MODE_ACTIONS, SignalCheck
+
+from .authority import AUTHORITY_TOPIC
+from .params import ParamSpec
+
+#: data topics the supervisor can watch -> the JointState field holding their values
+TOPIC_FIELDS = {"sensors": "position", "estimate": "position", "truth": "position",
+                "command": "effort", "applied": "effort"}
+_POSITIVE = {"min": 0.0, "exclusive_min": True}
+
+SUPERVISOR_PARAMETERS = (
+    ParamSpec("managed_nodes", ["estimator", "controller", "plant_sim"],
+              "nodes to manage, in bring-up order", nonempty=True),
+    ParamSpec("controller_node", "controller", "name of the controller among managed_nodes", nonempty=True),
+    ParamSpec("auto_arm", True, "arm at activation (configure -> activate all in order)"),
+    ParamSpec("safe_mode_action", "zero", "zero: the supervisor commands zero force; output_feedback: "
+              "the controller switches to that law", choices=SAFE_MODE_ACTIONS),
+    ParamSpec("watch_topics", "", "comma-separated topics (sensors, estimate, command, applied, "
+              "truth) whose freshness is watched; empty = sensors, command (+ estimate if the "
+              "estimator is managed)"),
+    ParamSpec("realtime_factor", 1.0, "the plant's realtime_factor: one sample period lasts "
+              "dt / realtime_factor of wall time (the unit of stale_after_periods)", **_POSITIVE),
+    ParamSpec("stale_after_periods", 100.0, "a watched topic silent for this many sample periods is stale",
+              **_POSITIVE),
+    ParamSpec("displacement_limit_m", 0.0, "limit on |displacement| (0 = off)", min=0.0),
+    ParamSpec("displacement_source", "sensors", "sensors (displacement channels) | truth (all DOFs)",
+              choices=("sensors", "truth")),
+    ParamSpec("force_limit_n", 0.0, "limit on |command| (0 = off)", min=0.0),
+    ParamSpec("heartbeat_timeout_s", 3.0, "a managed node without diagnostics for longer is silent",
+              **_POSITIVE),
+    ParamSpec("poll_period_s", 0.1, "period of get_state polling and watchdog checks", **_POSITIVE),
+    ParamSpec("service_timeout_s", 2.0, "a get_state / set_parameters call unanswered for longer "
+              "fails (node unresponsive)", **_POSITIVE),
+    ParamSpec("transition_timeout_s", 30.0, "a change_state call unanswered for longer -> node "
+              "unresponsive (configure loads the scenario and design: allow for it)", **_POSITIVE),
+    ParamSpec("bringup_timeout_s", 60.0, "configuring/armed longer than this -> disarmed", **_POSITIVE),
+    ParamSpec("truth_topic", "truth", "JointState: plant state (only read with displacement_source truth)"),
+    ParamSpec("recorder_node", "", "recorder to manage as well (empty = none): brought up before, "
+              "deactivated after the managed nodes; heartbeat = its /diagnostics like every node's; "
+              "its faults are reported but never cause safe mode"),
+    ParamSpec("recorder_drain_s", 3.0, "after a disarm, keep the recorder active this long once "
+              "the other nodes are inactive (messages still in flight)", min=0.0),
+    ParamSpec("authority_topic", AUTHORITY_TOPIC, "latched std_msgs/String: the command authority "
+              "(who may command the actuators), republished every poll tick as the heartbeat"),
+    ParamSpec("authority_timeout_s", 2.0, "the plant holds zero force once the authority heartbeat "
+              "is older than this", **_POSITIVE),
+    ParamSpec("exit_when_done", False, "once the run has ended (disarmed and every node settled, "
+              "or arm refused) shut this process down: exit code 0 for a healthy run (disarmed "
+              "for 'plant done', no fault), 1 otherwise (what ros2 launch waits for)"),
+)
+
+
+def watch_topics(raw: str, nodes: Sequence[str]) -> list[str]:
+    """Parameter ``watch_topics`` (comma-separated keys of :data:`TOPIC_FIELDS`) -> the topics
+    whose freshness is watched; empty: sensors, command (+ estimate if the estimator is managed)."""
+    raw = raw.strip()
+    if not raw:
+        return ["sensors", "command"] + (["estimate"] if "estimator" in nodes else [])
+    topics = [t.strip() for t in raw.split(",") if t.strip()]
+    bad = [t for t in topics if t not in TOPIC_FIELDS]
+    if bad:
+        raise ConfigError("watch_topics", f"unknown topic(s) {bad}; expected some of "
+                          f"{sorted(TOPIC_FIELDS)}", source="parameter")
+    return topics
+
+
+def signal_checks(scenario, *, displacement_source: str, displacement_limit_m: float,
+                  force_limit_n: float) -> dict[str, SignalCheck]:
+    """Limit checks per topic: |command| <= ``force_limit_n``, and |displacement| <=
+    ``displacement_limit_m`` on the displacement sensors (``displacement_source`` sensors) or
+    on every physical DOF of the plant state (truth). A limit of 0 is off."""
+    from structctl_ros.core.sim.closed_loop import physical_displacement
+
+    def limit(value: float) -> float:
+        return value if value > 0 else math.inf
+
+    checks = {"command": SignalCheck(quantity="force", limit=limit(force_limit_n))}
+    sc = scenario
+    if displacement_source == "truth":
+        sel = physical_displacement(sc, np.eye(sc.discrete.n_states)).T  # (n_dof, ns)
+    else:
+        rows = [i for i, s in enumerate(sc.sensors) if s.kind == "displacement"]
+        sel = np.eye(len(sc.sensors))[rows]
+    checks[displacement_source] = SignalCheck(quantity="displacement", limit=limit(displacement_limit_m),
+                                              selection=sel)
+    return checks
+
+
+def channel_names(scenario, design) -> dict[str, list[str]]:
+    """The channel names of each data topic of :data:`TOPIC_FIELDS`."""
+    sc = scenario
+    return {"sensors": [x.name for x in sc.sensors], "command": [a.name for a in sc.actuators],
+            "applied": [a.name for a in sc.actuators], "truth": list(sc.discrete.state_names),
+            "estimate": list(design.state_names) or [f"x{i}" for i in range(design.n_design_states)]}

@@ -1,0 +1,86 @@
+"""The supervisor's ``/diagnostics``: the managed nodes' statuses in, one aggregate out.
+
+Every managed node's heartbeat is its own ``/diagnostics`` status. The supervisor ignores
+any array that contains its own status (its own aggregated output, so no feedback loop)
+and re-publishes one array with its own status (name = its fully qualified name) followed
+by one status per managed node (the recorder included) named ``<supervisor>/<node>``,
+carrying the node's latest key/values (timing, drops, recorded counts, ...) plus
+``lifecycle_state`` and ``heartbeat_age_s``.
+"""
+from __future__ import annotations
+
+from typing import Iterator, Mapping, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from .base import kv_text
+
+LEVELS = (0, 1, 2, 3)   # OK, WARN, ERROR, STALE
+
+
+class DiagnosticsAggregator:
+    """The latest status of each managed node, from the ``/diagnostics`` arrays it hears.
+
+    Parameters
+    ----------
+    own_fqn : str
+        The supervisor's fully qualified name.
+    by_fqn : mapping
+        Fully qualified name -> managed node name (the statuses to keep).
+    """
+
+    def __init__(self, own_fqn: str, by_fqn: Mapping[str, str]) -> None:
+        self.own = own_fqn
+        self.by_fqn = dict(by_fqn)
+        #: node -> (receive time, its latest status)
+        self.latest: dict[str, tuple[float, DiagnosticStatus]] = {}
+        self.counts = {"diagnostics_ignored": 0, "diagnostics_bad_level": 0}
+
+    def take(self, msg: DiagnosticArray, t: float) -> Iterator[tuple[str, int, str]]:
+        """Keep the managed nodes' statuses of ``msg`` (received at ``t``); yields the
+        heartbeat ``(node, level, message)`` of each, once it is kept. An array holding the
+        supervisor's own status yields nothing; other names and bad levels are counted."""
+        if any(s.name == self.own or s.name.startswith(self.own + "/") for s in msg.status):
+            return  # our own aggregate: never feed it back
+        for status in msg.status:
+            node = self.by_fqn.get(status.name)
+            if node is None:
+                self.counts["diagnostics_ignored"] += 1
+                continue
+            level = status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
+            if level not in LEVELS:
+                self.counts["diagnostics_bad_level"] += 1
+                continue
+            self.latest[node] = (t, status)
+            yield node, level, status.message
+
+    def error_message(self, node: str) -> str | None:
+        """The message of ``node``'s latest status if it is an ERROR (or STALE)."""
+        entry = self.latest.get(node)
+        return entry[1].message if entry is not None and entry[1].level[0] >= 2 else None
+
+    def value(self, node: str, key: str) -> str | None:
+        """Value of ``key`` in ``node``'s latest status (None: no status or no such key)."""
+        entry = self.latest.get(node)
+        if entry is None:
+            return None
+        return next((kv.value for kv in entry[1].values if kv.key == key), None)
+
+    def node_statuses(self, nodes: Sequence[str], observed: Mapping[str, str], t: float) -> list[DiagnosticStatus]:
+        """One status per node of ``nodes``: its latest (STALE if none yet) plus
+        ``lifecycle_state`` (``observed``) and ``heartbeat_age_s`` at ``t``."""
+        out = []
+        for n in nodes:
+            entry = self.latest.get(n)
+            status = DiagnosticStatus(name=f"{self.own}/{n}", hardware_id="structctl_ros")
+            extra = [KeyValue(key="lifecycle_state", value=observed[n])]
+            if entry is None:
+                status.level, status.message = DiagnosticStatus.STALE, "no diagnostics received"
+            else:
+                rx, src = entry
+                status.level, status.message = src.level, src.message
+                extra.append(KeyValue(key="heartbeat_age_s", value=kv_text(t - rx)))
+                extra += list(src.values)
+            status.values = extra
+            out.append(status)
+        return out

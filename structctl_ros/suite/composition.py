@@ -1,0 +1,186 @@
+"""The composition of a node suite: which nodes, in which order, on which topics, with which parameters.
+
+One definition, read by ``structctl run`` (:mod:`structctl_ros.suite.run`), the fault drills
+(:mod:`structctl_ros.suite.drills`), the launch file (``launch/structctl.launch.py``) and the
+benchmarks: the data-path nodes :data:`NODES`, the per-run params file (:func:`write_params`,
+``/**/node: ros__parameters:`` form, also usable with ``ros2 run ... --ros-args --params-file``),
+the supervisor's run parameters (:func:`supervisor_params`), the topics the recorder records
+(:func:`suite_topics`) and the process start order (:func:`process_order`).
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from structctl_ros.core.errors import ConfigError
+
+NODES = ("estimator", "controller", "plant_sim")
+SUPERVISOR = "supervisor"
+RECORDER = "recorder"
+COMPOSED = "composed"          # estimator + controller in one process
+COMPOSED_NODES = ("estimator", "controller")
+#: default freshness limit of the supervisor: max(100 periods, STALE_WALL_S)
+STALE_WALL_S = 1.0
+READY_TOPIC = "structctl/ready"
+ANY_NAMESPACE = "/**/"   # params-file key prefix: the node in any namespace
+JOINT_STATE = "sensor_msgs/msg/JointState"
+
+
+def run_steps(scenario, duration_s: float) -> int:
+    """Samples of a run of ``duration_s`` s (0 = the config's duration) of ``scenario``.
+
+    Raises
+    ------
+    ConfigError
+        ``--duration`` outside ``(0, the config's duration]``.
+    """
+    if not duration_s:
+        return scenario.n_steps
+    n = int(round(duration_s / scenario.dt_s))
+    if not 1 <= n <= scenario.n_steps:
+        raise ConfigError("--duration", f"{duration_s} s is outside (0, {scenario.n_steps * scenario.dt_s:g}] "
+                          "s (the config's duration)", source="argument")
+    return n
+
+
+def supervisor_params(dt_s: float, *, stale_after_periods: float | None = None,
+                      displacement_limit_m: float = 0.0, force_limit_n: float = 0.0) -> dict[str, Any]:
+    """The supervisor's run-specific parameters (``managed_nodes`` is added by write_params).
+
+    Default freshness limit: ``max(100, STALE_WALL_S / dt_s)`` periods -- a loaded 2-core
+    machine easily stalls a Python node for tens of milliseconds, which must not count as a
+    fault in a normal run (the fault drills pass their own, tighter value).
+    """
+    for name, value in (("--displacement-limit", displacement_limit_m), ("--force-limit", force_limit_n)):
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(name, f"expected >= 0 (0 = off), got {value}", source="argument")
+    if stale_after_periods is None:
+        stale_after_periods = max(100.0, STALE_WALL_S / dt_s)
+    elif not (math.isfinite(stale_after_periods) and stale_after_periods > 0):
+        raise ConfigError("--stale-after-periods", f"expected a positive number, got {stale_after_periods}",
+                          source="argument")
+    return {"auto_arm": True, "safe_mode_action": "zero", "stale_after_periods": float(stale_after_periods),
+            "displacement_limit_m": float(displacement_limit_m), "force_limit_n": float(force_limit_n)}
+
+
+def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: str, lockstep: bool,
+                 duration_s: float, nodes: list[str], bag_dir: str | None = None,
+                 supervisor: dict[str, Any] | None = None, extra: dict[str, dict] | None = None,
+                 namespace: str = "") -> Path:
+    """Per-run params YAML in the ``/**/node_name: ros__parameters:`` form.
+
+    ``supervisor``: the supervisor's parameters (:func:`supervisor_params`; None = no
+    supervisor) -- it manages ``nodes`` in that order (and the recorder with ``bag_dir``).
+    ``extra``: node -> parameters merged over the generated ones (fault drills).
+    ``namespace``: the suite's namespace (the recorder's topic list is resolved in it).
+    """
+    import yaml
+
+    common = {"config_file": str(config), "design_file": str(design), "run_dir": str(run_dir),
+              "lockstep": bool(lockstep)}
+    waiting = ",".join([n for n in nodes if n != "plant_sim"] + ([RECORDER] if bag_dir else []))
+    applied_readers = int("estimator" in nodes) + int(bool(bag_dir))
+    readers = 1 + int(bool(bag_dir))   # the next node (+ the recorder) must hear every output
+    params = {
+        "plant_sim": {"ros__parameters": common | {"duration_s": float(duration_s), "wait_for": waiting,
+                                                    "publish_truth": bool(bag_dir),
+                                                    "min_output_subscribers": applied_readers,
+                                                    # no supervisor, nobody to grant authority
+                                                    "command_authority": "supervisor" if supervisor is not None
+                                                    else "any"}},
+        "controller": {"ros__parameters": common | {"law": law, "min_output_subscribers": readers,
+                                                     "command_authority": "supervisor" if supervisor is not None
+                                                     else "any"}},
+        "estimator": {"ros__parameters": common | {"min_output_subscribers": readers}},
+    }
+    if supervisor is not None:
+        params[SUPERVISOR] = {"ros__parameters": common | {"managed_nodes": list(nodes)} | supervisor
+                              | ({"recorder_node": RECORDER} if bag_dir else {})}
+    for node, values in (extra or {}).items():
+        params.setdefault(node, {"ros__parameters": dict(common)})["ros__parameters"].update(values)
+    if bag_dir:
+        recorder = {"bag_dir": str(Path(bag_dir).resolve()), "ready_topic": READY_TOPIC,
+                    "topics": [f"{name}:{msg_type}" for name, msg_type in
+                               suite_topics(params, nodes, lockstep=lockstep,
+                                            namespace=namespace).values()]}
+        params[RECORDER] = {"ros__parameters": recorder | params.get(RECORDER, {}).get("ros__parameters", {})}
+    # ``/**/node``: the parameters apply to the node in whatever namespace it runs (``__ns:=``)
+    path.write_text(yaml.safe_dump({f"{ANY_NAMESPACE}{node}": values for node, values in params.items()},
+                                   sort_keys=False))
+    return path
+
+
+def resolve_in(namespace: str, name: str) -> str:
+    """Absolute name of topic ``name`` for a node in ``namespace`` ("" or "/" = the root)."""
+    if name.startswith("/"):
+        return name
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    return f"{ns}/{name}"
+
+
+def suite_topics(params: dict, nodes: list[str], *, lockstep: bool,
+                 namespace: str = "") -> dict[str, tuple[str, str]]:
+    """The suite's topics as ``key -> (resolved name, type)``, in subscription order.
+
+    Order matters (see ``nodes.recorder``): the topics whose readers the publishers count
+    before they start -- ``estimate``, ``command``, ``applied``, ``sensors`` -- come last,
+    so a publisher that sees the recorder on those has matched the earlier ones too.
+    """
+    def param(node: str, key: str, default: str) -> str:
+        return str(params.get(node, {}).get("ros__parameters", {}).get(key, default))
+
+    out: dict[str, tuple[str, str]] = {
+        "diagnostics": (resolve_in(namespace, "diagnostics"), "diagnostic_msgs/msg/DiagnosticArray"),
+        "plant_done": (resolve_in(namespace, param("plant_sim", "done_topic", "plant_done")), "std_msgs/msg/Bool"),
+    }
+    if lockstep:
+        out["clock"] = ("/clock", "rosgraph_msgs/msg/Clock")
+    if params.get("plant_sim", {}).get("ros__parameters", {}).get("publish_truth", True):
+        out["truth"] = (resolve_in(namespace, param("plant_sim", "truth_topic", "truth")), JOINT_STATE)
+    array_topic = param("controller", "command_array_topic", "")
+    if array_topic:
+        out["command_array"] = (resolve_in(namespace, array_topic), "std_msgs/msg/Float64MultiArray")
+    if "estimator" in nodes:
+        out["estimate"] = (resolve_in(namespace, param("estimator", "estimate_topic", "estimate")), JOINT_STATE)
+    out["command"] = (resolve_in(namespace, param("controller", "command_topic", "command")), JOINT_STATE)
+    out["applied"] = (resolve_in(namespace, param("plant_sim", "applied_topic", "applied")), JOINT_STATE)
+    out["sensors"] = (resolve_in(namespace, param("plant_sim", "sensors_topic", "sensors")), JOINT_STATE)
+    return out
+
+
+def recorded_topics(params_file: Path) -> dict[str, str]:
+    """``key -> resolved name`` of the topics the recorder of ``params_file`` records."""
+    import yaml
+
+    params = yaml.safe_load(Path(params_file).read_text())
+    entries = params[f"{ANY_NAMESPACE}{RECORDER}"]["ros__parameters"]["topics"]
+    names = [e.partition(":")[0] for e in entries]
+    return {name.rsplit("/", 1)[1]: name for name in names}
+
+
+def process_order(nodes: list[str], *, bag: bool, supervised: bool, composed: bool) -> list[str]:
+    """Processes to start, in order: recorder, nodes (estimator+controller as one
+    ``composed`` process with ``composed``), supervisor."""
+    procs = list(nodes)
+    if composed:
+        first = min(procs.index(n) for n in COMPOSED_NODES)
+        procs = [n for n in procs if n not in COMPOSED_NODES]
+        procs.insert(first, COMPOSED)
+    return ([RECORDER] if bag else []) + procs + ([SUPERVISOR] if supervised else [])
+
+
+def autostarts(process: str, *, supervised: bool) -> bool:
+    """Whether ``process`` configures and activates itself (``--autostart``): the supervisor
+    always; without a supervisor every node but the recorder (it records from its start
+    and has no such switch)."""
+    return process == SUPERVISOR or (not supervised and process != RECORDER)
+
+
+def realtime_params(nodes: list[str], priority: int) -> dict[str, dict]:
+    """``realtime_priority`` for the data-path nodes (``extra`` of :func:`write_params`)."""
+    if not 0 <= int(priority) <= 99:
+        raise ConfigError("--realtime-priority", f"expected 0..99, got {priority}", source="argument")
+    if not priority:
+        return {}
+    return {node: {"realtime_priority": int(priority)} for node in nodes if node in NODES}

@@ -1,0 +1,199 @@
+"""The processes of a node suite: environment, start, the waits of a run, and the staged stop.
+
+Each node runs as ``python -m structctl_ros.nodes.<node>`` in its own process group (a
+signal reaches the node and whatever it started), its output in ``<run_dir>/<node>.log``.
+A run is done when the plant wrote its complete ``trace.npz`` (:func:`wait_for_done`);
+supervised, the run also waits until the supervisor deactivated every node
+(:func:`wait_for_disarm`), and with a bag until the recorder stored what the nodes
+published (:func:`drain_recorder`). :func:`stop_processes` stops the supervisor first and
+the recorder last.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from structctl_ros.core.errors import ConfigError, SimulationError
+from structctl_ros.suite.composition import RECORDER, SUPERVISOR
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+#: signals that abort ``structctl run`` (SIGINT arrives as KeyboardInterrupt)
+ABORT_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+class RunAborted(Exception):
+    """``structctl run`` received SIGTERM or SIGHUP: stop every process, report what ran."""
+
+    def __init__(self, signal_name: str) -> None:
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
+def raise_run_aborted(signum, frame) -> None:
+    """Signal handler of :data:`ABORT_SIGNALS`: raises :class:`RunAborted`."""
+    raise RunAborted(signal.Signals(signum).name)
+
+
+def node_environment(domain_id: int | None = None) -> dict[str, str]:
+    """Environment for the node processes: domain id (``domain_id``, else
+    ``$ROS_DOMAIN_ID``, else a fresh one), localhost discovery unless the user set
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE``, import paths."""
+    env = dict(os.environ)
+    if domain_id is not None:
+        # FastDDS port arithmetic: 7400 + 250 * id + ... must stay below 65536 (0..232)
+        if not 0 <= int(domain_id) <= 232:
+            raise ConfigError("--domain-id", f"expected 0..232, got {domain_id}", source="argument")
+        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    elif not env.get("ROS_DOMAIN_ID"):
+        env["ROS_DOMAIN_ID"] = str(1 + (os.getpid() * 13 + int(time.time())) % 101)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    paths = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    if str(REPO_ROOT) not in paths:
+        env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), *paths])
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def start_node(node: str, params_file: Path, run_dir: Path, env: dict[str, str], *,
+               autostart: bool = True, log_name: str | None = None) -> subprocess.Popen:
+    """``python -m structctl_ros.nodes.<node> [--autostart] --ros-args --params-file FILE``.
+
+    The recorder always starts recording by itself (it has no ``--autostart`` switch); a
+    supervisor finds it active and only deactivates it last.
+    """
+    cmd = [sys.executable, "-m", f"structctl_ros.nodes.{node}"]
+    if autostart and node != RECORDER:
+        cmd.append("--autostart")
+    cmd += ["--ros-args", "--params-file", str(params_file)]
+    log = open(run_dir / f"{log_name or node}.log", "wb")  # noqa: SIM115 - closed with the process
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    proc._structctl_log = log  # type: ignore[attr-defined]
+    return proc
+
+
+# --------------------------------------------------------------------------------------
+# the plant's trace
+# --------------------------------------------------------------------------------------
+def trace_complete(run_dir: Path) -> bool:
+    """The plant wrote the trace of its whole run (an aborted plant writes a partial one)."""
+    path = Path(run_dir) / "trace.npz"
+    try:
+        with np.load(path) as data:
+            return bool(data["complete"]) if "complete" in data.files else True
+    except (OSError, ValueError, EOFError, KeyError):
+        return False   # absent, or being replaced right now
+
+
+def load_trace(run_dir: Path) -> dict[str, np.ndarray]:
+    """The arrays of the plant's ``<run_dir>/trace.npz``."""
+    path = Path(run_dir) / "trace.npz"
+    if not path.exists():
+        raise SimulationError(f"run: no trace at {path}")
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
+
+
+# --------------------------------------------------------------------------------------
+# waits
+# --------------------------------------------------------------------------------------
+def wait_for_done(procs: dict[str, subprocess.Popen], run_dir: Path, timeout_s: float) -> dict:
+    """Wait until the plant wrote ``trace.npz`` (done), a node exited, or the timeout."""
+    deadline = time.monotonic() + timeout_s
+    trace = run_dir / "trace.npz"
+    while time.monotonic() < deadline:
+        if trace.exists() and trace_complete(run_dir):
+            return {"done": True, "reason": "plant done"}
+        for name, proc in procs.items():
+            if proc.poll() is not None:
+                if trace.exists() and trace_complete(run_dir):
+                    return {"done": True, "reason": "plant done"}
+                return {"done": False, "reason": f"node {name} exited early with code {proc.returncode} "
+                                                 f"(see {run_dir / (name + '.log')})"}
+        time.sleep(0.05)
+    return {"done": False, "reason": f"timeout after {timeout_s:g} s without plant done"}
+
+
+def wait_for_disarm(procs: dict[str, subprocess.Popen], run_dir: Path, nodes: list[str], *,
+                    timeout_s: float) -> bool:
+    """After ``plant done``: wait until the supervisor deactivated every node (each writes
+    its ``<node>.json`` on deactivate), so it is not stopped before it disarmed."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all((run_dir / f"{n}.json").exists() for n in nodes):
+            return True
+        if procs[SUPERVISOR].poll() is not None:
+            return False
+        time.sleep(0.05)
+    return False
+
+
+def drain_recorder(env: dict[str, str], expected: dict[str, int], *, timeout_s: float) -> dict | None:
+    """Wait until the recorder's ``/diagnostics`` status (per-topic counts, published every
+    ``diagnostics_period_s``) reports at least ``expected`` messages per topic. Returns the
+    last reported counts (None if it never reported)."""
+    from structctl_ros.nodes.recorder_config import recorded_counts
+    from structctl_ros.suite.probe import Probe
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", env["ROS_AUTOMATIC_DISCOVERY_RANGE"])
+    probe = Probe("structctl_run_drain", domain_id=int(env["ROS_DOMAIN_ID"]))
+    try:
+        def counts() -> dict | None:
+            status = probe.diagnostics.get(RECORDER)
+            return None if status is None else recorded_counts(status.values)
+
+        def complete() -> bool:
+            seen = counts()
+            return seen is not None and all(seen.get(t, 0) >= n for t, n in expected.items())
+
+        probe.wait_for(complete, timeout_s)
+        return counts()
+    finally:
+        probe.close()
+
+
+# --------------------------------------------------------------------------------------
+# stop
+# --------------------------------------------------------------------------------------
+def stop_processes(procs: dict[str, subprocess.Popen], *, grace_s: float = 10.0) -> dict[str, int | None]:
+    """Stop in stages -- the supervisor first (it must not react to the others going away),
+    then the nodes, the recorder last (it stores what the others sent until the end). Per
+    stage: SIGINT each process group, then SIGTERM, then SIGKILL. Returns the exit codes."""
+    first = [n for n in procs if n == SUPERVISOR]
+    last = [n for n in procs if n == RECORDER]
+    middle = [n for n in procs if n not in first and n not in last]
+    for stage in (first, middle, last):
+        _signal_stage([procs[n] for n in stage], grace_s)
+    codes = {}
+    for name, proc in procs.items():
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # children the node may have left behind
+        except (ProcessLookupError, PermissionError):
+            pass
+        codes[name] = proc.poll()
+        proc._structctl_log.close()  # type: ignore[attr-defined]
+    return codes
+
+
+def _signal_stage(stage: list[subprocess.Popen], grace_s: float) -> None:
+    for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        alive = [p for p in stage if p.poll() is None]
+        if not alive:
+            break
+        for proc in alive:
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                pass
+        end = time.monotonic() + wait_s
+        for proc in alive:
+            try:
+                proc.wait(timeout=max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass

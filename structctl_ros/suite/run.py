@@ -1,0 +1,183 @@
+"""``structctl run`` as a function: run the live node suite on a scenario and summarize it.
+
+Steps of :func:`run_suite`: load the scenario; load ``design`` (checked against the scenario
+before any process starts) or design in-process from the config's ``controller`` /
+``estimator`` sections; refuse a domain where another suite's nodes run; write the per-run
+params file (:func:`~structctl_ros.suite.composition.write_params`); start the processes in
+:func:`~structctl_ros.suite.composition.process_order` -- (``recorder`` with a bag,)
+``estimator``, ``controller``, ``plant_sim``, then the ``supervisor`` (``--autostart``),
+which configures and activates them in that order, watches them and disarms when the
+plant is done (unsupervised: the nodes ``--autostart`` themselves, nobody watches;
+``composed``: estimator and controller share one process, still managed by their own
+names). With a bag the recorder subscribes at activation to the suite's resolved topics
+and the plant starts only after the recorder announced itself ready, so the bag holds
+every message from sample 0; before stopping, the run waits until the recorder reports as
+many messages per topic as the nodes published. Wait for the plant's ``trace.npz`` (and,
+supervised, for the disarm); stop everything (supervisor first, recorder last); summarize
+(:func:`~structctl_ros.suite.summary.summarize`). SIGINT, SIGTERM and SIGHUP abort the
+run: every process is stopped and the summary reports what ran.
+"""
+from __future__ import annotations
+
+import signal
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from structctl_ros.core.errors import ConfigError
+from structctl_ros.suite.composition import (COMPOSED, COMPOSED_NODES, NODES, RECORDER, SUPERVISOR, autostarts,
+                                             process_order, realtime_params, recorded_topics, run_steps,
+                                             supervisor_params, write_params)
+from structctl_ros.suite.graph import refuse_if_taken
+from structctl_ros.suite.processes import (ABORT_SIGNALS, RunAborted, drain_recorder, node_environment,
+                                           raise_run_aborted, start_node, stop_processes, wait_for_disarm,
+                                           wait_for_done)
+from structctl_ros.suite.summary import RunSummary, published_counts, summarize, write_plot
+
+DISARM_TIMEOUT_S = 30.0
+DRAIN_TIMEOUT_S = 30.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunOptions:
+    """Options of a live run (the ``structctl run`` command line).
+
+    Attributes
+    ----------
+    config : scenario YAML
+    design : design artifact JSON (None: designed in-process from the config)
+    duration_s : run length (s; 0 = the config's)
+    lockstep : deterministic lockstep (the plant waits for each command)
+    law : control law of the design (None: the design's default)
+    bag_dir : record the run with the recorder node into this directory (None: no bag)
+    run_dir : directory for params, logs, stats and trace (None: a new temporary one)
+    timeout_s : wall-time limit (s; 0 = estimated from the run length)
+    estimator : start the estimator (False: direct output feedback laws only)
+    composed : estimator and controller in one process
+    supervised : start the supervisor (False: the nodes autostart, nobody watches)
+    realtime_priority : SCHED_FIFO priority of the per-sample threads (0 = off)
+    domain_id : ROS_DOMAIN_ID (None: ``$ROS_DOMAIN_ID``, else a fresh one)
+    stale_after_periods, displacement_limit_m, force_limit_n : supervisor limits
+        (:func:`~structctl_ros.suite.composition.supervisor_params`)
+    plot : write the response plot here (None: no plot)
+    """
+
+    config: Path
+    design: Path | None = None
+    duration_s: float = 0.0
+    lockstep: bool = False
+    law: str | None = None
+    bag_dir: Path | None = None
+    run_dir: Path | None = None
+    timeout_s: float = 0.0
+    estimator: bool = True
+    composed: bool = False
+    supervised: bool = True
+    realtime_priority: int = 0
+    domain_id: int | None = None
+    stale_after_periods: float | None = None
+    displacement_limit_m: float = 0.0
+    force_limit_n: float = 0.0
+    plot: Path | None = None
+
+
+def run_suite(options: RunOptions) -> RunSummary:
+    """Run the live suite as ``options`` say; the summary's ``healthy`` decides the exit code.
+
+    Raises
+    ------
+    ConfigError
+        A bad option (law, duration, domain id, limits) or a design of another config,
+        before any process starts.
+    """
+    from structctl_ros.core.scenario import load_scenario
+
+    scenario = load_scenario(options.config)
+    run_dir = Path(options.run_dir) if options.run_dir else Path(tempfile.mkdtemp(prefix="structctl_run_"))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for stale in ["trace.npz", *(f"{n}.json" for n in (*NODES, RECORDER, SUPERVISOR))]:
+        (run_dir / stale).unlink(missing_ok=True)  # a reused run dir must not fake "done"
+    design, design_path = load_or_design(scenario, options.design, run_dir)
+    law = options.law or design.default_law
+    if law not in design.gains:
+        raise ConfigError("--law", f"unknown law {law!r}; the design offers {sorted(design.gains)}",
+                          source="argument")
+    n_steps = run_steps(scenario, options.duration_s)
+    use_estimator = design.estimator_kind != "none" and options.estimator
+    if design.law_signals[law] == "state" and not use_estimator:
+        raise ConfigError("--law", f"law {law!r} needs the state estimate but the estimator is off",
+                          source="argument")
+    nodes = [n for n in NODES if use_estimator or n != "estimator"]
+    if options.composed and not use_estimator:
+        raise ConfigError("--composed", "needs the estimator (it composes estimator + controller)",
+                          source="argument")
+    supervised, bag = options.supervised, options.bag_dir is not None
+    supervisor = supervisor_params(scenario.dt_s, stale_after_periods=options.stale_after_periods,
+                                   displacement_limit_m=options.displacement_limit_m,
+                                   force_limit_n=options.force_limit_n) if supervised else None
+    env = node_environment(options.domain_id)
+    # one suite per domain: another suite's same-named nodes would be managed by both supervisors
+    refuse_if_taken(int(env["ROS_DOMAIN_ID"]), process_order(nodes, bag=bag, supervised=supervised,
+                                                            composed=False))
+    params_file = write_params(run_dir / "params.yaml", config=Path(options.config).resolve(),
+                               design=design_path.resolve(), run_dir=run_dir.resolve(), law=law,
+                               lockstep=options.lockstep, duration_s=n_steps * scenario.dt_s,
+                               nodes=nodes, bag_dir=str(options.bag_dir) if bag else None, supervisor=supervisor,
+                               extra=realtime_params(nodes, options.realtime_priority))
+    timeout = options.timeout_s or default_timeout_s(n_steps, scenario.dt_s, options.lockstep)
+    procs = {}
+    previous = {sig: signal.signal(sig, raise_run_aborted) for sig in ABORT_SIGNALS}
+    try:
+        for proc_name in process_order(nodes, bag=bag, supervised=supervised, composed=options.composed):
+            procs[proc_name] = start_node(proc_name, params_file, run_dir, env,
+                                          autostart=autostarts(proc_name, supervised=supervised))
+        outcome = wait_for_done(procs, run_dir, timeout)
+        if supervised and outcome["done"]:
+            wait_for_disarm(procs, run_dir, nodes, timeout_s=DISARM_TIMEOUT_S)
+        if bag and outcome["done"]:
+            # unsupervised nodes write their counts only when stopped: then the plant's
+            # counts are awaited here and the recorder drains the rest when stopped last
+            expected = published_counts(run_dir, recorded_topics(params_file))
+            outcome["bag_expected"] = expected
+            outcome["bag_counts"] = drain_recorder(env, expected, timeout_s=DRAIN_TIMEOUT_S)
+    except (KeyboardInterrupt, RunAborted) as exc:
+        name = exc.signal_name if isinstance(exc, RunAborted) else "SIGINT"
+        outcome = {"done": False, "aborted": name, "reason": f"aborted by {name}"}
+    finally:
+        for sig in (signal.SIGINT, *ABORT_SIGNALS):   # nothing interrupts stopping what we started
+            signal.signal(sig, signal.SIG_IGN)
+        exit_codes = stop_processes(procs)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if COMPOSED in exit_codes:   # one process, two nodes: its exit code is theirs
+        exit_codes.update({n: exit_codes[COMPOSED] for n in COMPOSED_NODES})
+    summary = summarize(scenario, design, law, run_dir, nodes, n_steps, outcome, exit_codes,
+                        lockstep=options.lockstep, domain_id=env["ROS_DOMAIN_ID"], supervised=supervised)
+    if options.plot and summary.has_trace and not summary.aborted:
+        write_plot(options.plot, scenario, run_dir, n_steps)
+        summary = summary.with_plot(options.plot)
+    return summary
+
+
+def load_or_design(scenario, design: Path | None, run_dir: Path):
+    """``(design, its file)``: ``design`` checked against the scenario (before any process
+    starts), else designed from the scenario and saved as ``<run_dir>/design.json``."""
+    # here, not at the top: importing the design code costs ~1 s that `structctl --help` need not pay
+    from structctl_ros.core.control.artifact import check_compatible, load_design, save_design
+    from structctl_ros.core.control.from_scenario import design_for_scenario
+
+    if design:
+        loaded = load_design(design)
+        check_compatible(loaded, scenario, report_as="--design", source="argument",
+                         label=f"design '{design}'")
+        return loaded, Path(design)
+    designed = design_for_scenario(scenario)
+    path = Path(run_dir) / "design.json"
+    save_design(designed, path)
+    return designed, path
+
+
+def default_timeout_s(n_steps: int, dt_s: float, lockstep: bool) -> float:
+    """Wall-time limit of a run of ``n_steps`` samples: generous, it only guards against a hang."""
+    return 60.0 + (n_steps * 0.02 if lockstep else 3.0 * n_steps * dt_s)
