@@ -132,12 +132,15 @@ def test_remap_namespace_and_hidden_helpers(colcon_ws, tmp_path, design_file, ro
         hidden = poll_ros2(env, ["node", "list", "--no-daemon", "-a"],
                            lambda o: "/bldg1/_estimator_rt" in o.split()).split()
         assert "/bldg1/_estimator_rt" in hidden, hidden
-        topics = poll_ros2(env, ["topic", "list", "--no-daemon"], lambda o: "/bldg1/diagnostics" in o).split()
+        wanted = ("/bldg1/command", "/bldg1/estimate", "/bldg1/structctl/ready", "/bldg1/plant_done",
+                  "/bldg1/diagnostics")
+        topics = poll_ros2(env, ["topic", "list", "--no-daemon"],
+                           lambda o: all(w in o.split() for w in wanted)).split()
         suite_topics = [t for t in topics if t not in ("/rosout", "/parameter_events")]
         outside = [t for t in suite_topics if not t.startswith("/bldg1/") and t != "/clock"]
         assert not outside, topics
-        for wanted in ("/bldg1/command", "/bldg1/estimate", "/bldg1/structctl/ready", "/bldg1/plant_done"):
-            assert wanted in topics, topics
+        for name in wanted:
+            assert name in topics, topics
     finally:
         _stop_all(procs)
     supervisor = read_json(tmp_path / "run" / "supervisor.json")

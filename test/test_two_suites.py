@@ -5,6 +5,7 @@ same-named nodes and both runs timed out."""
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -43,6 +44,10 @@ def test_second_suite_on_a_taken_domain_refuses(tmp_path, ros_domain):
         assert first.wait(timeout=300) == 0
     finally:
         if first.poll() is None:
-            first.kill()
+            first.send_signal(signal.SIGTERM)   # structctl stops the nodes it started (own sessions)
+            try:
+                first.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                first.kill()
         out.close()
     assert json.loads((tmp_path / "first.json").read_text())["healthy"]
