@@ -268,13 +268,17 @@ def write_results(name: str, records: list[dict], *, smoke: bool, extra: dict | 
 
 
 def load_results(results_dir: Path = RESULTS_DIR) -> list[dict]:
-    """Every ``*.json`` result document in ``results_dir``, sorted by file name."""
+    """Every ``*.json`` result document in ``results_dir``, sorted by file name (files of other
+    formats, such as ``multihost.json``'s figures by drill, are left out)."""
     docs = []
     for path in sorted(results_dir.glob("*.json")):
         try:
-            docs.append(json.loads(path.read_text(encoding="utf-8")))
+            doc = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:
             docs.append({"benchmark": path.stem, "records": [], "error": f"unreadable: {exc}"})
+            continue
+        if isinstance(doc, dict) and "benchmark" in doc and "records" in doc:
+            docs.append(doc)
     return docs
 
 

@@ -13,15 +13,20 @@ Two figures ``design_verify_time`` (no baseline: an absolute target, ``limit`` =
   verification on the lowest 100 modes plus the proportional-damping certificate for all
   the modes beyond: the whole model); FE assembly is timed separately.
 
-Each timed call follows an untimed warm-up on a small model (first-call costs).
+Each timed call follows an untimed warm-up on a small model (first-call costs): the
+shipped config as it is (its own ``verify_modes``), the beam with 4 elements.
 """
 from __future__ import annotations
 
+import argparse
+import sys
+import tempfile
+import time
 from pathlib import Path
 
 import yaml
 
-from .common import REPO, figure, time_once
+from .common import REPO, RESULTS_DIR, figure, time_once, write_results, write_summary
 
 CONFIG_DIR = REPO / "config"
 LIMIT_S = 10.0
@@ -70,7 +75,7 @@ def config_record(path: Path, tmpdir: Path) -> dict:
     build_s, sc = time_once(lambda: load_scenario(full))
     error = None
     try:
-        design_for(sc)  # warm-up: imports and first-call costs are not timed
+        design_for(load_scenario(path))  # warm-up (the shipped config): imports and first-call costs
         design_s, design = time_once(lambda: design_for(sc))
     except DesignError as exc:
         design_s, design, error = None, None, str(exc)[:500]
@@ -107,3 +112,25 @@ def records(tmpdir: Path, *, beam_elements: int = TARGET_DOF // 2, config_dir: P
     """The two ``design_verify_time`` records: the largest config, then the beam."""
     path, _ = largest_config(config_dir)
     return [config_record(path, tmpdir), beam_record(beam_elements)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m bench.design_targets``: the two records alone (they are also part of P3's
+    full run), into ``bench/results/design_targets.json`` and ``SUMMARY.md``."""
+    ap = argparse.ArgumentParser(prog="python -m bench.design_targets", description=__doc__.splitlines()[0])
+    ap.add_argument("--results-dir", type=Path, default=RESULTS_DIR)
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="p3_targets_") as tmp:
+        recs = records(Path(tmp))
+    for rec in recs:
+        print(f"{rec['case']}: {rec['value']} s (model build {rec.get('model_build_s')} s), "
+              f"stable {rec.get('ours_stable')}, error {rec.get('ours_error')}", flush=True)
+    path = write_results("design_targets", recs, smoke=False, extra={"wall_s": time.perf_counter() - t0},
+                         results_dir=args.results_dir)
+    print(f"-> {path}; summary -> {write_summary(args.results_dir)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -226,6 +226,15 @@ def test_summary_has_a_floor_table(tmp_path):
     assert "| latency_p99: 1000 Hz composed | 0.0012 s | ping-pong | 0.0005 s | 2.4x | <= 2x | no |" in floor_part
 
 
+
+def test_summary_leaves_out_files_of_other_formats(tmp_path):
+    import json
+    common.write_results("p1_latency", _p1_doc(), smoke=False, results_dir=tmp_path)
+    (tmp_path / "multihost.json").write_text(json.dumps({"lockstep_no_loss": {"lost": 0}}))
+    text = common.write_summary(tmp_path).read_text()
+    header = text.split("| benchmark |", 1)[0]
+    assert "`p1_latency`" in header and "None" not in header and "multihost" not in header
+
 def test_readme_table_regenerates_and_checks(tmp_path, capsys):
     from bench import readme_table
 

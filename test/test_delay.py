@@ -201,3 +201,44 @@ def test_invalid_arguments():
     with pytest.raises(DesignError, match="delay_periods"):
         augment_held_input([[0.0]], [[1.0]], 1e-3, delay_periods=float("nan"))
     assert sampled_loop(plant, output_feedback_controller([[1.0]]), 1e-3, delay_periods=2.5).n_lags == 3
+
+
+@pytest.mark.parametrize("shape", ["smooth", "kinked", "flat_then_steep"])
+def test_the_crossing_bracket_holds_the_root_within_tol_in_few_evaluations(shape):
+    from structctl_ros.core.control.delay import _narrow
+    root = 0.73137
+    funcs = {"smooth": lambda t: 0.9 + 0.4 * (t - root) + 0.3 * (t - root) ** 2 + 0.1,
+             "kinked": lambda t: max(1.0 + 0.2 * (t - root), 0.99 + 0.05 * t - 0.05 * root + 0.01),
+             "flat_then_steep": lambda t: 1.0 + (t - root) ** 9 + 1e-3 * (t - root)}
+    calls = []
+
+    def radius(t):
+        calls.append(t)
+        return funcs[shape](t)
+
+    good, bad = 0.7, 0.75
+    good, bad = _narrow(radius, 1.0, 1e-6, good, radius(good) - 1.0, bad, radius(bad) - 1.0)
+    assert good - 1e-12 <= root <= bad + 1e-12 and bad - good <= 1e-6
+    assert funcs[shape](good) < 1.0 <= funcs[shape](bad)
+    bisection = math.ceil(math.log2(0.05 / 1e-6))
+    assert len(calls) - 2 <= bisection + 2          # never much worse than bisection
+    if shape != "flat_then_steep":
+        assert len(calls) - 2 < bisection // 2      # and far better on a smooth crossing
+
+
+
+def test_a_known_start_radius_is_the_one_the_scan_would_compute():
+    """``design_for_scenario`` hands the verification's spectral radius to the delay margin:
+    it must be that of the loop the scan starts on, and the margin must not change."""
+    from test_sampled_verification import shear_plant
+    from structctl_ros.core.control.design import design_from_model
+    from structctl_ros.core.control.sampled_verification import verify_sampled
+    plant = shear_plant(2, [(2, "displacement")])
+    design = design_from_model(plant, controlled_modes=[0, 1], dt_s=1e-3, control_weight=1e-8,
+                               process_noise=1e3, measurement_noise=1e-14)
+    ver = verify_sampled(plant, design)
+    fresh = design_delay_margin(plant, design, max_periods=3.0)
+    reused = design_delay_margin(plant, design, max_periods=3.0, start_radius=ver.spectral_radius)
+    assert fresh.scan_radius[0] == ver.spectral_radius
+    assert reused.margin_periods == fresh.margin_periods and reused.n_evaluations == fresh.n_evaluations
+    assert np.array_equal(reused.scan_radius, fresh.scan_radius)

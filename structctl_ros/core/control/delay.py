@@ -209,30 +209,63 @@ class DelayMargin:
 
 def _crossing(radius, grid: np.ndarray, bound: float, tol: float) -> tuple[list[float], float | None, float | None]:
     """Radii along ``grid`` (starting at a stable delay) up to the first ``>= bound``, and the
-    bisected bracket ``(stable, unstable)`` of that crossing (None, None without one)."""
+    bracket ``(stable, unstable)`` of that crossing narrowed to ``tol`` (None, None without one)."""
     radii: list[float] = []
     for theta in grid:
         radii.append(radius(float(theta)))
         if radii[-1] >= bound:
             if len(radii) == 1:
                 return radii, None, float(theta)
-            good, bad = float(grid[len(radii) - 2]), float(theta)
-            while abs(bad - good) > tol:
-                mid = 0.5 * (good + bad)
-                good, bad = (mid, bad) if radius(mid) < bound else (good, mid)
+            good, bad = _narrow(radius, bound, tol, float(grid[len(radii) - 2]), radii[-2] - bound,
+                                float(theta), radii[-1] - bound)
             return radii, good, bad
     return radii, None, None
 
 
+def _narrow(radius, bound: float, tol: float, good: float, f_good: float, bad: float,
+            f_bad: float) -> tuple[float, float]:
+    """The bracket ``(good, bad)`` (``radius(good) < bound <= radius(bad)``) narrowed to ``tol``.
+
+    Safeguarded false position (the Illinois variant, Dowell & Jarratt 1971): the next delay is
+    where the line through the bracket's ends crosses the bound, kept at least ``tol / 2``
+    inside the bracket, so that a crossing the line locates to within ``tol`` is closed by the
+    next evaluation; a step that fails to halve the bracket makes the next one a bisection.
+    The spectral radius is continuous in the delay, so a few evaluations replace bisection's
+    ``log2(width / tol)``; each is an eigenvalue problem of the whole loop.
+    """
+    side = 0
+    bisect = False
+    while bad - good > tol:
+        width = bad - good
+        if bisect or not (f_bad > f_good):
+            theta = 0.5 * (good + bad)
+        else:
+            theta = good + width * (-f_good) / (f_bad - f_good)
+            theta = min(max(theta, good + 0.5 * tol), bad - 0.5 * tol)
+        f = radius(theta) - bound
+        if f < 0:
+            good, f_good = theta, f
+            f_bad = 0.5 * f_bad if side == -1 else f_bad    # the unstable end kept twice: halve it
+            side = -1
+        else:
+            bad, f_bad = theta, f
+            f_good = 0.5 * f_good if side == 1 else f_good
+            side = 1
+        bisect = not bisect and bad - good > 0.5 * width
+    return good, bad
+
+
 def delay_margin(plant, controller: SampledController, dt_s: float, *, start_periods: float = 0.0,
                  max_periods: float | None = None, scan_step_periods: float = 0.05, tol_periods: float = 1e-6,
-                 stability_tol: float = 0.0) -> DelayMargin:
+                 stability_tol: float = 0.0, start_radius: float | None = None) -> DelayMargin:
     """Delay margin of ``controller`` on ``plant`` (StateSpaceModel) sampled at ``dt_s``.
 
     Scans ``theta = start, start + h, ...`` (``h = scan_step_periods``) up to ``max_periods``
-    (default ``start + 10``) and bisects the first interval whose upper end has spectral radius
+    (default ``start + 10``) and narrows the first interval whose upper end has spectral radius
     ``>= exp(-stability_tol dt)`` down to ``tol_periods``; then the same downwards to 0 for
     ``lower_periods``. A scan cannot see an unstable window narrower than ``h``.
+    ``start_radius``: the loop's spectral radius at ``start_periods`` when already computed (a
+    verification of the same loop), which saves that eigenvalue problem.
 
     Returns
     -------
@@ -255,6 +288,8 @@ def delay_margin(plant, controller: SampledController, dt_s: float, *, start_per
     def radius(theta: float) -> float:
         nonlocal count
         count += 1
+        if start_radius is not None and theta == start_periods:
+            return float(start_radius)
         d, tau = split_delay(theta)
         key = round(tau, 12)
         if key not in splits:
@@ -292,10 +327,10 @@ def delay_margin(plant, controller: SampledController, dt_s: float, *, start_per
 
 def design_delay_margin(plant, design, *, law: str | None = None, max_periods: float | None = None,
                         scan_step_periods: float = 0.05, tol_periods: float = 1e-6,
-                        stability_tol: float = 0.0) -> DelayMargin:
+                        stability_tol: float = 0.0, start_radius: float | None = None) -> DelayMargin:
     """:func:`delay_margin` of ``design`` (law ``law`` or default) as the runtime executes it on
     ``plant``, scanned from the delay the design was made for (``registry.loop_timing``)."""
     return delay_margin(plant, controller_for(design, law), design.dt_s,
                         start_periods=loop_timing(design)[0], max_periods=max_periods,
                         scan_step_periods=scan_step_periods, tol_periods=tol_periods,
-                        stability_tol=stability_tol)
+                        stability_tol=stability_tol, start_radius=start_radius)

@@ -250,7 +250,7 @@ def design_for_scenario(scenario, **overrides) -> Design:
                           f"structure into its linear region on the loop as executed, got: {check.description}")
     margin = design_delay_margin(loop_plant, design, max_periods=delay + MARGIN_SCAN_PERIODS,
                                  scan_step_periods=MARGIN_STEP_PERIODS, tol_periods=MARGIN_TOL_PERIODS,
-                                 stability_tol=tol)
+                                 stability_tol=tol, start_radius=ver.spectral_radius)   # the same loop
     cert = LoopCertificate(
         poles_z=ver.poles_z, dt_s=design.dt_s, delay_periods=delay, stable=ver.stable,
         spectral_radius=ver.spectral_radius, stability_tol=tol, design_check=ver.continuous_check,

@@ -28,6 +28,11 @@ __all__ = ["DiscreteStateSpace", "discretize_zoh", "transition_matrix", "zoh_mat
 #: stiffness and damping blocks over the largest entry of the lower half of ``A``
 MODAL_COUPLING_RTOL = 1e-12
 
+#: :func:`zoh_matrices` samples an uncoupled modal ``A`` (:func:`uncoupled_modal_dynamics`) of at
+#: least this many states mode by mode (O(n) instead of the O(n^3) augmented exponential; equal
+#: to it within the coupling tolerance); smaller models keep the one augmented exponential
+MODAL_ZOH_MIN_STATES = 64
+
 
 @dataclass(frozen=True, eq=False)
 class DiscreteStateSpace(StateSpaceBase, dynamics_fields("Ad", "Bd", "Ed")):
@@ -110,6 +115,10 @@ def zoh_matrices(A, B, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     arr = _square(A)
     b = np.asarray(B, dtype=np.float64).reshape(arr.shape[0], -1)
     ns, k = b.shape
+    if ns >= MODAL_ZOH_MIN_STATES:
+        pairs = _uncoupled_pairs(arr, b)
+        if pairs is not None:
+            return _pairwise_zoh(*pairs, b[ns // 2:], _check_dt(dt_s))
     aug = np.zeros((ns + k, ns + k))
     aug[:ns, :ns] = arr
     aug[:ns, ns:] = b
@@ -200,18 +209,34 @@ def modal_damping_is_diagonal(ss: StateSpaceModel) -> bool:
     return ss.coordinates == "modal" and uncoupled_modal_dynamics(ss.A)[0] is not None
 
 
-def _modal_zoh(ss: StateSpaceModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per-mode ZOH: r stacked 3x3 exponentials ``[[0,1,0],[-w^2,-2zw,1],[0,0,0]] dt``.
-
-    The inputs of mode i enter only its velocity equation (rows r+i of [B E]), so
-    mode i's ZOH input matrix is ``gamma_i (2,) outer (row r+i of [B E])``. O(r).
-    """
-    r = ss.n_states // 2
-    if np.any(ss.B[:r]) or np.any(ss.E[:r]):
-        raise ModelError("modal state space: expected zero input rows for the eta block (B[:r], E[:r])")
+def _uncoupled_pairs(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(stiffness (r,), damping (r,))`` when ``A = [[0, I], [-diag, -diag]]`` with the modes
+    uncoupled (:func:`uncoupled_modal_dynamics`) and the inputs enter the velocity rows only
+    (``B[:r] = 0``); else None."""
+    r = A.shape[0] // 2
+    if np.any(B[:r]):
+        return None
+    uncoupled, _ = uncoupled_modal_dynamics(A)
+    if uncoupled is None:
+        return None
     idx = np.arange(r)
-    stiff = -ss.A[r + idx, idx]
-    damp = -ss.A[r + idx, r + idx]
+    return -uncoupled[r + idx, idx], -uncoupled[r + idx, r + idx]
+
+
+def _pairwise_zoh(stiff: np.ndarray, damp: np.ndarray, inputs: np.ndarray,
+                  dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """ZOH of uncoupled modes ``eta_i'' + damp_i eta_i' + stiff_i eta_i = inputs_i . u``.
+
+    r stacked 3x3 exponentials ``[[0, 1, 0], [-stiff, -damp, 1], [0, 0, 0]] dt``: mode i's
+    input matrix is ``gamma_i (2,) outer inputs_i`` (its inputs enter the velocity equation
+    only). O(r) for ``[eta; eta']`` states.
+
+    Returns
+    -------
+    Ad : (2r, 2r); Bd : (2r, k) for ``inputs`` (r, k)
+    """
+    r = stiff.size
+    idx = np.arange(r)
     blocks = np.zeros((r, 3, 3))
     blocks[:, 0, 1] = 1.0
     blocks[:, 1, 0] = -stiff
@@ -223,9 +248,16 @@ def _modal_zoh(ss: StateSpaceModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
     Ad[idx, r + idx] = ex[:, 0, 1]
     Ad[r + idx, idx] = ex[:, 1, 0]
     Ad[r + idx, r + idx] = ex[:, 1, 1]
-    inputs = np.hstack([ss.B, ss.E])[r:]  # (r, m + nw)
-    BEd = np.vstack([ex[:, 0, 2, None] * inputs, ex[:, 1, 2, None] * inputs])
-    return Ad, BEd
+    return Ad, np.vstack([ex[:, 0, 2, None] * inputs, ex[:, 1, 2, None] * inputs])
+
+
+def _modal_zoh(ss: StateSpaceModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-mode ZOH of a modal model with diagonal modal damping: ``(Ad, [Bd Ed])``, O(r)."""
+    r = ss.n_states // 2
+    if np.any(ss.B[:r]) or np.any(ss.E[:r]):
+        raise ModelError("modal state space: expected zero input rows for the eta block (B[:r], E[:r])")
+    idx = np.arange(r)
+    return _pairwise_zoh(-ss.A[r + idx, idx], -ss.A[r + idx, r + idx], np.hstack([ss.B, ss.E])[r:], dt)
 
 
 def discretize_zoh(ss: StateSpaceModel, dt_s: float, *, method: str = "auto") -> DiscreteStateSpace:

@@ -349,14 +349,19 @@ def _dense_complement_eig(model: StructuralModel, rigid: np.ndarray, r: int) -> 
     return basis.frequencies_rad_s**2, q @ basis.shapes
 
 
+#: modes the first pass of :func:`_sparse_complement_eig` computes to locate the lowest elastic one
+_FIRST_PASS_MODES = 4
+
+
 def _sparse_complement_eig(model: StructuralModel, rigid: np.ndarray, r: int,
                            sigma: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Shift-invert Lanczos with the operator ``P (K - sigma M)^-1 M``, ``P = I - R R^T M``.
 
     Since ``K R = 0``, ``(K - sigma M)^-1 M`` maps span R to itself; P removes it, so the
     operator is M-symmetric with the rigid eigenvalues sent to 0 and the elastic ones kept.
-    A first pass at the tiny :func:`_sparse_shift` locates the lowest elastic eigenvalue; the
-    second, at half of it, factors a well-conditioned ``K - sigma M`` (see :func:`_elastic_shift`).
+    A first pass at the tiny :func:`_sparse_shift` locates the lowest elastic eigenvalue (a few
+    modes only: its eigenvectors are not kept); the second, at half of it, factors a
+    well-conditioned ``K - sigma M`` (see :func:`_elastic_shift`) and computes all ``r``.
     """
     k = scipy.sparse.csc_matrix(model.stiffness)
     m = scipy.sparse.csc_matrix(model.mass)
@@ -372,9 +377,10 @@ def _sparse_complement_eig(model: StructuralModel, rigid: np.ndarray, r: int,
     op = scipy.sparse.linalg.LinearOperator((n, n), matvec=lambda x: project(lu.solve(np.asarray(x).ravel())),
                                             dtype=np.float64)
     v0 = project(np.ones(n) / np.sqrt(n))  # deterministic start vector in the complement
-    ncv = min(n, max(2 * r + 1, r + 20))
+    count = min(r, _FIRST_PASS_MODES) if first else r
+    ncv = min(n, max(2 * count + 1, count + 20))
     try:
-        lam, phi = scipy.sparse.linalg.eigsh(k, k=r, M=m, sigma=sigma, which="LM", OPinv=op, ncv=ncv, v0=v0,
+        lam, phi = scipy.sparse.linalg.eigsh(k, k=count, M=m, sigma=sigma, which="LM", OPinv=op, ncv=ncv, v0=v0,
                                              tol=0.0)
     except (scipy.sparse.linalg.ArpackNoConvergence, RuntimeError) as exc:  # pragma: no cover
         raise ModelError(f"modal analysis: sparse eigensolver failed for {r} elastic modes of {n} DOF: "
@@ -382,6 +388,8 @@ def _sparse_complement_eig(model: StructuralModel, rigid: np.ndarray, r: int,
     order = np.argsort(lam)
     if first and lam.size and lam[order[0]] > 0.0:
         return _sparse_complement_eig(model, rigid, r, -0.5 * float(lam[order[0]]))
+    if count < r:       # no elastic eigenvalue to shift to: all r modes at the first shift
+        return _sparse_complement_eig(model, rigid, r, sigma)
     return lam[order], project(phi[:, order])
 
 
