@@ -1,12 +1,14 @@
 """P3's absolute target: design + full-model verification in < 10 s for 10 000 DOF.
 
-Two figures ``design_verify_time`` (no baseline: an absolute target, ``limit`` = 10 s):
+Three figures ``design_verify_time`` (no baseline: an absolute target, ``limit`` = 10 s):
 
 * the largest shipped model: the scenario in ``config/`` whose structure has the most DOFs,
   designed by ``design_for_scenario`` (its own ``controller`` / ``estimator`` sections) with
   ``controller.verify_modes`` = all its DOFs, so that the closed loop (controller +
-  estimator) is verified on every mode of the structure; loading the scenario (model,
-  discretization) is timed separately (``model_build_s``);
+  estimator) is verified on every mode of the structure, in a child process stopped after
+  ``DENSE_CAP_S``; loading the scenario (model, discretization) is timed separately
+  (``model_build_s``);
+* the same model with its residual modes bounded by small gain (:mod:`bench.small_gain`);
 * a cantilever of ``n_el`` elements (10 000 DOF: 5000 elements) built here with
   :func:`bench.p3_design_scale.plant`, designed and verified by
   :func:`bench.p3_design_scale.our_design` (modal analysis, modal LQR on 10 modes,
@@ -19,6 +21,8 @@ shipped config as it is (its own ``verify_modes``), the beam with 4 elements.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import queue
 import sys
 import tempfile
 import time
@@ -33,6 +37,9 @@ LIMIT_S = 10.0
 TARGET_DOF = 10_000
 BEAM_MODES = 10
 NO_BASELINE = "none: absolute target (< 10 s for 10 000 DOF)"
+#: wall-time cap of the dense check of every mode (s): on the 3753-DOF truss each eigenvalue
+#: problem of the 7518-state loop takes minutes, and the design needs dozens
+DENSE_CAP_S = 600.0
 
 
 def largest_config(config_dir: Path = CONFIG_DIR) -> tuple[Path, int]:
@@ -61,34 +68,57 @@ def largest_config(config_dir: Path = CONFIG_DIR) -> tuple[Path, int]:
     return best
 
 
-def config_record(path: Path, tmpdir: Path) -> dict:
-    """``design_verify_time`` of ``path`` with every mode of its structure verified."""
+def _dense_worker(shipped: str, full: str, out) -> None:
+    """Child of :func:`config_record`: warm up on the shipped config, then time the full one."""
     from structctl_ros.core.control.from_scenario import design_for_scenario as design_for
-    from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.errors import DesignError
+    from structctl_ros.core.scenario import load_scenario
+
+    try:
+        design_for(load_scenario(shipped))  # warm-up (the shipped config): imports and first-call costs
+        sc = load_scenario(full)
+        design_s, design = time_once(lambda: design_for(sc))
+    except DesignError as exc:
+        out.put({"error": str(exc)[:500]})
+        return
+    meta = dict(design.metadata or {})
+    out.put({"design_s": design_s, "stability": design.stability, "verification": meta.get("verification"),
+             "full_model_modes": meta.get("full_model_modes")})
+
+
+def config_record(path: Path, tmpdir: Path, *, cap_s: float = DENSE_CAP_S) -> dict:
+    """``design_verify_time`` of ``path`` with every mode of its structure verified, in a child
+    process stopped after ``cap_s`` (then ``value`` is None and ``ours_error`` says so)."""
+    from structctl_ros.core.scenario import load_scenario
 
     from .live_chain import scenario_file
 
     n_dof = int(load_scenario(path).structure.n_dof)
     ctrl = dict(yaml.safe_load(Path(path).read_text())["controller"], verify_modes=n_dof)
     full = scenario_file(Path(tmpdir), base=Path(path), name=f"{Path(path).stem}_full_verify", controller=ctrl)
-    build_s, sc = time_once(lambda: load_scenario(full))
-    error = None
+    build_s, _ = time_once(lambda: load_scenario(full))
+    ctx = multiprocessing.get_context("spawn")
+    out = ctx.Queue()
+    child = ctx.Process(target=_dense_worker, args=(str(path), str(full), out), daemon=True)
+    child.start()
     try:
-        design_for(load_scenario(path))  # warm-up (the shipped config): imports and first-call costs
-        design_s, design = time_once(lambda: design_for(sc))
-    except DesignError as exc:
-        design_s, design, error = None, None, str(exc)[:500]
-    meta = {} if design is None else dict(design.metadata or {})
+        res = out.get(timeout=cap_s)
+    except queue.Empty:
+        res = {"error": f"timeout: the design with every mode verified did not finish within {cap_s:g} s "
+                        "(one eigenvalue problem of the whole sampled loop per check and per delay its margin "
+                        "scan visits)"}
+    finally:
+        if child.is_alive():
+            child.kill()
+        child.join()
     rel = Path(path).resolve()
     rel = rel.relative_to(REPO) if rel.is_relative_to(REPO) else rel
     return figure("design_verify_time", f"largest shipped model {rel} ({n_dof} DOF), all {n_dof} modes verified",
-                  design_s, "s", None, baseline=NO_BASELINE, limit=LIMIT_S, baseline_status="none",
-                  n_dof=n_dof, config=str(rel), model_build_s=build_s,
-                  ours_stable=design is not None and design.stability == "stable",
-                  verdict=None if design is None else design.stability,
-                  verification=meta.get("verification"), verified_modes=meta.get("full_model_modes"),
-                  ours_error=error)
+                  res.get("design_s"), "s", None, baseline=NO_BASELINE, limit=LIMIT_S, baseline_status="none",
+                  n_dof=n_dof, config=str(rel), model_build_s=build_s, cap_s=cap_s,
+                  ours_stable=res.get("stability") == "stable", verdict=res.get("stability"),
+                  verification=res.get("verification"), verified_modes=res.get("full_model_modes"),
+                  ours_error=res.get("error"))
 
 
 def beam_record(n_el: int, *, r: int = BEAM_MODES) -> dict:
@@ -108,21 +138,27 @@ def beam_record(n_el: int, *, r: int = BEAM_MODES) -> dict:
                   ours_error=ours.get("error"))
 
 
-def records(tmpdir: Path, *, beam_elements: int = TARGET_DOF // 2, config_dir: Path = CONFIG_DIR) -> list[dict]:
-    """The two ``design_verify_time`` records: the largest config, then the beam."""
+def records(tmpdir: Path, *, beam_elements: int = TARGET_DOF // 2, config_dir: Path = CONFIG_DIR,
+            dense_cap_s: float = DENSE_CAP_S) -> list[dict]:
+    """The ``design_verify_time`` records: the largest config (every mode in the dense check;
+    every mode, the residual ones by small gain: :mod:`bench.small_gain`), then the beam."""
+    from . import small_gain
+
     path, _ = largest_config(config_dir)
-    return [config_record(path, tmpdir), beam_record(beam_elements)]
+    return [config_record(path, tmpdir, cap_s=dense_cap_s), small_gain.record(path, tmpdir), beam_record(beam_elements)]
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m bench.design_targets``: the two records alone (they are also part of P3's
+    """``python -m bench.design_targets``: the three records alone (they are also part of P3's
     full run), into ``bench/results/design_targets.json`` and ``SUMMARY.md``."""
     ap = argparse.ArgumentParser(prog="python -m bench.design_targets", description=__doc__.splitlines()[0])
     ap.add_argument("--results-dir", type=Path, default=RESULTS_DIR)
+    ap.add_argument("--dense-cap-s", type=float, default=DENSE_CAP_S,
+                    help=f"stop the dense check of every mode after this many seconds (default {DENSE_CAP_S:g})")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="p3_targets_") as tmp:
-        recs = records(Path(tmp))
+        recs = records(Path(tmp), dense_cap_s=args.dense_cap_s)
     for rec in recs:
         print(f"{rec['case']}: {rec['value']} s (model build {rec.get('model_build_s')} s), "
               f"stable {rec.get('ours_stable')}, error {rec.get('ours_error')}", flush=True)

@@ -179,8 +179,10 @@ def test_p3_design_targets_on_small_models(tmp_path):
     structure = load_scenario(path).structure
     assert n_dof == structure.n_dof and n_dof > load_scenario(configs / "two_mass.yaml").structure.n_dof
 
-    config_rec, beam_rec = design_targets.records(tmp_path, beam_elements=50, config_dir=configs)
-    assert config_rec["n_dof"] == structure.n_dof
+    config_rec, small_gain_rec, beam_rec = design_targets.records(tmp_path, beam_elements=50, config_dir=configs)
+    assert config_rec["n_dof"] == structure.n_dof == small_gain_rec["n_dof"]
+    # a beam verified on all its modes keeps them all: nothing is left to the small-gain bound
+    assert small_gain_rec["kept_modes"] == small_gain_rec["elastic_modes"] and small_gain_rec["small_gain_product"] == 0.0
     # every mode of the structure, but the rigid-body modes of a free-free one (zero frequency,
     # left out of the verification model where the actuators cannot reach them)
     rigid = getattr(structure, "rigid_body_shapes", None)
@@ -191,6 +193,14 @@ def test_p3_design_targets_on_small_models(tmp_path):
         assert rec["name"] == "design_verify_time" and rec["ours_stable"] is True
         assert rec["value"] > 0 and rec["limit"] == 10.0 and rec["limit_met"] is (rec["value"] < 10.0)
         assert rec["baseline_value"] is None and rec["baseline_status"] == "none"
+
+
+def test_p3_dense_check_past_its_cap_is_reported_not_waited_for(tmp_path):
+    from bench import design_targets
+
+    rec = design_targets.config_record(design_targets.CONFIG_DIR / "two_mass.yaml", tmp_path, cap_s=0.0)
+    assert rec["value"] is None and rec["limit_met"] is None and rec["ours_stable"] is False
+    assert rec["ours_error"].startswith("timeout: the design with every mode verified did not finish within 0 s")
 
 
 # --------------------------------------------------------------------------- SUMMARY.md and README table
