@@ -298,9 +298,12 @@ def _row(doc: dict, rec: dict) -> str:
     base = _fmt(rec.get("baseline_value"), rec.get("unit", ""))
     if status and status != "ok":
         base = f"{base} ({status})" if rec.get("baseline_value") is not None else status
+    ours = _fmt(rec.get("value"), rec.get("unit", ""))
+    if rec.get("value") is None and rec.get("ours_error"):
+        ours = f"- ({str(rec['ours_error']).split(' (')[0]})"        # e.g. a timeout: why there is no figure
     cells = [doc.get("benchmark", "?") + (" (smoke)" if doc.get("smoke") else ""),
              f"{rec.get('name', '?')}: {rec.get('case', '')}",
-             _fmt(rec.get("value"), rec.get("unit", "")), base,
+             ours, base,
              _fmt(rec.get("ratio")) + ("x" if rec.get("ratio") is not None else ""),
              _fmt(rec.get("target")), _fmt(rec.get("met")),
              ("< " + _fmt(rec["limit"], rec.get("unit", ""))) if rec.get("limit") is not None else "-",
