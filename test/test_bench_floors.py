@@ -241,7 +241,7 @@ def test_summary_says_why_a_figure_is_missing(tmp_path):
     rec = common.figure("design_verify_time", "big model", None, "s", None, baseline="none", limit=10.0,
                         ours_error="timeout: did not finish within 600 s (why)")
     common.write_results("design_targets", [rec], smoke=False, results_dir=tmp_path)
-    assert "| big model | - (timeout: did not finish within 600 s) | - |" in common.write_summary(tmp_path).read_text()
+    assert ": big model | - (timeout: did not finish within 600 s) | - |" in common.write_summary(tmp_path).read_text()
 
 
 def test_summary_leaves_out_files_of_other_formats(tmp_path):
