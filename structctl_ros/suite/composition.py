@@ -165,8 +165,17 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
                  duration_s: float, nodes: list[str], bag_dir: str | None = None,
                  supervisor: dict[str, Any] | None = None, extra: dict[str, dict] | None = None,
                  namespace: str = "", qos: Mapping[str, Any] | None = None,
-                 topics: Mapping[str, str] | None = None) -> Path:
+                 topics: Mapping[str, str] | None = None, estimator_reads_command: bool = False) -> Path:
     """Per-run params YAML in the ``/**/node_name: ros__parameters:`` form.
+
+    Readiness: each output topic is volatile, so its writer waits for every reader that must
+    hear it from sample 0 (``min_output_subscribers``), counted here: ``command`` is read by
+    the plant (the rig), the recorder, the supervisor (it checks every command) and, with
+    ``estimator_reads_command`` (``nodes.estimator.applied_is_previous_command`` false: the
+    estimator pairs ``y_k`` with the command itself), the estimator. A reader left out of the
+    count lets the run start before it has matched: the recorder then misses the first
+    commands (measured: 28 of 400 on a loaded machine, when the supervisor's reader made up the
+    count).
 
     ``qos``: the data topics' ``qos_reliability`` / ``qos_depth`` of every node (None: the
     mode's, :func:`data_qos`); the supervisor gets them too (its zero commands in safe mode
@@ -194,6 +203,8 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
     waiting = ",".join([n for n in nodes if n != "plant_sim"] + ([RECORDER] if bag_dir else []))
     applied_readers = int("estimator" in nodes) + int(bool(bag_dir))
     readers = 1 + int(bool(bag_dir))   # the next node (+ the recorder) must hear every output
+    command_readers = (readers + int(supervisor is not None)
+                       + int(bool(estimator_reads_command) and "estimator" in nodes))
     params = {
         "plant_sim": {"ros__parameters": common | {"duration_s": float(duration_s), "wait_for": waiting,
                                                     "publish_truth": bool(bag_dir),
@@ -201,7 +212,7 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
                                                     # no supervisor, nobody to grant authority
                                                     "command_authority": "supervisor" if supervisor is not None
                                                     else "any"}},
-        "controller": {"ros__parameters": common | {"law": law, "min_output_subscribers": readers,
+        "controller": {"ros__parameters": common | {"law": law, "min_output_subscribers": command_readers,
                                                      "command_array_topic": renamed.get("command_array", ""),
                                                      **command_qos,
                                                      "command_authority": "supervisor" if supervisor is not None

@@ -41,6 +41,7 @@ from structctl_ros.suite.composition import (COMPOSED, COMPOSED_NODES, NODES, RE
                                              autostarts, check_namespace, check_topics, process_order,
                                              realtime_params, recorded_topics, run_steps, suite_nodes,
                                              supervisor_params, write_params)
+from structctl_ros.nodes.estimator import applied_is_previous_command
 from structctl_ros.suite.graph import refuse_if_taken
 from structctl_ros.suite.processes import (ABORT_SIGNALS, RunAborted, aborted_outcome, drain_recorder,
                                            node_environment, raise_run_aborted, recorder_failure, request_disarm,
@@ -175,7 +176,8 @@ def run_suite(options: RunOptions) -> RunSummary:
                                extra=realtime_params(nodes, options.realtime_priority)
                                # the recorder's recorder.json (its failure, at once) goes to the run dir
                                | ({RECORDER: {"run_dir": str(run_dir.resolve())}} if bag else {}),
-                               namespace=options.namespace, topics=options.topics)
+                               namespace=options.namespace, topics=options.topics,
+                               estimator_reads_command=use_estimator and not applied_is_previous_command(design))
     timeout = options.timeout_s or default_timeout_s(n_steps, scenario.dt_s, options.lockstep) + (
         options.rig_timeout_s if options.hardware else 0.0)
     procs, outcome = {}, {"done": False, "reason": "not started"}
