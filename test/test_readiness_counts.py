@@ -44,3 +44,22 @@ def test_command_writer_waits_for_every_node_that_subscribes_to_command(tmp_path
 def test_command_readers_by_suite_shape(tmp_path, supervised, bag, expected):
     params = _params(tmp_path, supervised=supervised, bag=bag, reads_command=False)
     assert params["controller"]["min_output_subscribers"] == expected
+
+
+def test_estimate_writer_waits_for_the_controller_recorder_and_the_supervisors_watch(tmp_path):
+    params = _params(tmp_path, supervised=True, bag=True, reads_command=False)
+    policy = policy_for(estimator=True, law_signals=("state",))
+    readers = {p.node.removeprefix("_").removesuffix("_rt") for e in policy.enclaves
+               if e.process not in ("composed", "run") for p in e.profiles if "/estimate" in p.subscribe}
+    assert readers == {"controller", "supervisor", "recorder"}
+    assert params["estimator"]["min_output_subscribers"] == len(readers)
+
+
+def test_a_supervisor_that_does_not_watch_the_estimate_is_not_waited_for(tmp_path):
+    path = write_params(tmp_path / "params.yaml", config=REPO / "config/two_mass.yaml", design=tmp_path / "d.json",
+                        run_dir=tmp_path, law="lqr", lockstep=True, duration_s=1.0, nodes=list(NODES),
+                        bag_dir=str(tmp_path / "bag"),
+                        supervisor=supervisor_params(0.001) | {"watch_topics": "sensors,command"})
+    params = {k[len(ANY_NAMESPACE):]: v["ros__parameters"] for k, v in yaml.safe_load(path.read_text()).items()}
+    assert params["estimator"]["min_output_subscribers"] == 2          # the controller and the recorder
+    assert params["controller"]["min_output_subscribers"] == 3         # plant, recorder, supervisor

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from structctl_ros.core.errors import ConfigError
+from structctl_ros.nodes.supervisor_config import watch_topics
 
 NODES = ("estimator", "controller", "plant_sim")
 SUPERVISOR = "supervisor"
@@ -175,7 +176,8 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
     estimator pairs ``y_k`` with the command itself), the estimator. A reader left out of the
     count lets the run start before it has matched: the recorder then misses the first
     commands (measured: 28 of 400 on a loaded machine, when the supervisor's reader made up the
-    count).
+    count). ``estimate`` is read by the controller (in process when composed), the recorder and
+    the supervisor when it watches the estimate (its ``watch_topics``).
 
     ``qos``: the data topics' ``qos_reliability`` / ``qos_depth`` of every node (None: the
     mode's, :func:`data_qos`); the supervisor gets them too (its zero commands in safe mode
@@ -233,6 +235,11 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
                               | ({} if PLANT in nodes else {"plant_node": ""})}
     for node, values in (extra or {}).items():
         params.setdefault(node, {"ros__parameters": dict(common)})["ros__parameters"].update(values)
+    if supervisor is not None and "estimator" in nodes and "min_output_subscribers" not in (extra or {}).get(
+            "estimator", {}):
+        sup = params[SUPERVISOR]["ros__parameters"]
+        if "estimate" in watch_topics(str(sup.get("watch_topics", "")), list(nodes)):
+            params["estimator"]["ros__parameters"]["min_output_subscribers"] = readers + 1   # its watch
     if bag_dir:
         recorder = {"bag_dir": str(Path(bag_dir).resolve()), "ready_topic": READY_TOPIC,
                     "config_file": str(config), "design_file": str(design),
