@@ -1,8 +1,6 @@
 """bench/small_gain.py on the 100-DOF space-truss boom: the small-gain verdict against the dense one."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import yaml
 
@@ -11,7 +9,8 @@ from structctl_ros.core.control.from_scenario import design_for_scenario
 from structctl_ros.core.control.sampled_verification import controller_for, verify_sampled
 from structctl_ros.core.scenario import design_arguments, load_scenario
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
+
 BOOM = REPO / "config" / "space_truss_boom.yaml"
 
 

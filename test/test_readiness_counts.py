@@ -14,7 +14,7 @@ import yaml
 from structctl_ros.suite.composition import ANY_NAMESPACE, NODES, supervisor_params, write_params
 from structctl_ros.suite.security import policy_for
 
-REPO = Path(__file__).resolve().parents[1]
+from _paths import REPO
 
 
 def _params(tmp_path: Path, *, supervised: bool, bag: bool, reads_command: bool) -> dict:
