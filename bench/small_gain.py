@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import yaml
@@ -66,8 +67,7 @@ def loop_gain(plant, controller, dt_s: float, kept: int, *, delay_periods: float
 
     N = plant.A.shape[0] // 2
     sel = np.concatenate([np.arange(kept), N + np.arange(kept)])
-    sub = type("Kept", (), {"A": plant.A[np.ix_(sel, sel)], "B": plant.B[sel], "C": plant.C[:, sel],
-                            "D": plant.D})()
+    sub = SimpleNamespace(A=plant.A[np.ix_(sel, sel)], B=plant.B[sel], C=plant.C[:, sel], D=plant.D)
     poles = np.linalg.eigvals(sampled_loop(sub, controller, dt_s, delay_periods=delay_periods).Phi_cl)
     Phi, G0, G1, d = delayed_zoh(sub.A, sub.B, dt_s, delay_periods)
     Ac, Bc, Cc, Dc = _controller_ss(controller)

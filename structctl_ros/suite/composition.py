@@ -205,8 +205,6 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
     waiting = ",".join([n for n in nodes if n != "plant_sim"] + ([RECORDER] if bag_dir else []))
     applied_readers = int("estimator" in nodes) + int(bool(bag_dir))
     readers = 1 + int(bool(bag_dir))   # the next node (+ the recorder) must hear every output
-    command_readers = (readers + int(supervisor is not None)
-                       + int(bool(estimator_reads_command) and "estimator" in nodes))
     params = {
         "plant_sim": {"ros__parameters": common | {"duration_s": float(duration_s), "wait_for": waiting,
                                                     "publish_truth": bool(bag_dir),
@@ -214,7 +212,7 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
                                                     # no supervisor, nobody to grant authority
                                                     "command_authority": "supervisor" if supervisor is not None
                                                     else "any"}},
-        "controller": {"ros__parameters": common | {"law": law, "min_output_subscribers": command_readers,
+        "controller": {"ros__parameters": common | {"law": law, "min_output_subscribers": readers,
                                                      "command_array_topic": renamed.get("command_array", ""),
                                                      **command_qos,
                                                      "command_authority": "supervisor" if supervisor is not None
@@ -235,11 +233,10 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
                               | ({} if PLANT in nodes else {"plant_node": ""})}
     for node, values in (extra or {}).items():
         params.setdefault(node, {"ros__parameters": dict(common)})["ros__parameters"].update(values)
-    if supervisor is not None and "estimator" in nodes and "min_output_subscribers" not in (extra or {}).get(
-            "estimator", {}):
-        sup = params[SUPERVISOR]["ros__parameters"]
-        if "estimate" in watch_topics(str(sup.get("watch_topics", "")), list(nodes)):
-            params["estimator"]["ros__parameters"]["min_output_subscribers"] = readers + 1   # its watch
+    for node, count in _output_readers(params, nodes, bag=bool(bag_dir),
+                                       estimator_reads_command=estimator_reads_command).items():
+        if "min_output_subscribers" not in (extra or {}).get(node, {}):
+            params[node]["ros__parameters"]["min_output_subscribers"] = count
     if bag_dir:
         recorder = {"bag_dir": str(Path(bag_dir).resolve()), "ready_topic": READY_TOPIC,
                     "config_file": str(config), "design_file": str(design),
@@ -251,6 +248,19 @@ def write_params(path: Path, *, config: Path, design: Path, run_dir: Path, law: 
     path.write_text(yaml.safe_dump({f"{ANY_NAMESPACE}{node}": values for node, values in params.items()},
                                    sort_keys=False))
     return path
+
+
+def _output_readers(params: Mapping[str, dict], nodes: Sequence[str], *, bag: bool,
+                    estimator_reads_command: bool) -> dict[str, int]:
+    """``node -> readers of its output`` (see :func:`write_params`): ``command`` (controller) and
+    ``estimate`` (estimator), from the supervisor's final parameters (extras merged)."""
+    sup = params.get(SUPERVISOR, {}).get("ros__parameters")
+    watched = set() if sup is None else set(watch_topics(str(sup.get("watch_topics", "")), list(nodes))) | {"command"}
+    out = {"controller": 1 + int(bag) + int("command" in watched)
+           + int(bool(estimator_reads_command) and "estimator" in nodes)}
+    if "estimator" in nodes:
+        out["estimator"] = 1 + int(bag) + int("estimate" in watched)
+    return out
 
 
 def parse_topic_remaps(entries: Sequence[str]) -> dict[str, str]:

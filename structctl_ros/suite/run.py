@@ -37,11 +37,11 @@ from typing import Callable, Mapping
 
 from structctl_ros.bag.report_html import write_report
 from structctl_ros.core.errors import ConfigError, StructCtlError
+from structctl_ros.nodes.estimator import applied_is_previous_command
 from structctl_ros.suite.composition import (COMPOSED, COMPOSED_NODES, NODES, RECORDER, RIG_TIMEOUT_S, SUPERVISOR,
                                              autostarts, check_namespace, check_topics, process_order,
                                              realtime_params, recorded_topics, run_steps, suite_nodes,
                                              supervisor_params, write_params)
-from structctl_ros.nodes.estimator import applied_is_previous_command
 from structctl_ros.suite.graph import refuse_if_taken
 from structctl_ros.suite.processes import (ABORT_SIGNALS, RunAborted, aborted_outcome, drain_recorder,
                                            node_environment, raise_run_aborted, recorder_failure, request_disarm,

@@ -237,7 +237,7 @@ def _narrow(radius, bound: float, tol: float, good: float, f_good: float, bad: f
     bisect = False
     while bad - good > tol:
         width = bad - good
-        if bisect or not (f_bad > f_good):
+        if bisect:      # f_good < 0 <= f_bad throughout: the secant below is always defined
             theta = 0.5 * (good + bad)
         else:
             theta = good + width * (-f_good) / (f_bad - f_good)

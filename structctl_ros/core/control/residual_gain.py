@@ -10,7 +10,7 @@ the first factor without an eigenvalue problem of the whole loop:
 
 For an uncoupled mode ``i`` (a 2x2 block ``Phi_i`` of the ZOH, input rows
 ``gamma0_i b_i^T + gamma1_i b_i^T z^-1``: the fractional-delay split of
-``model.discretize.delayed_zoh``; outputs ``C_i`` (p, 2)), ``P_i(z) b`` is rank one:
+``model.discretize.modal_block_zoh``; outputs ``C_i`` (p, 2)), ``P_i(z) b`` is rank one:
 ``||P_i(z)|| = ||b_i|| |C_i adj(zI - Phi_i)(gamma0 + gamma1 z^-1)| / |det(zI - Phi_i)|``.
 On ``z = rho e^{j theta}`` the squared numerator and denominator are quadratics in
 ``x = sin^2(theta / 2)`` (and in ``cos^2(theta / 2)``, which resolves a peak near
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import DesignError
-from ..model.discretize import delayed_zoh, uncoupled_modal_dynamics
+from ..model.discretize import modal_block_zoh, uncoupled_modal_dynamics
 
 __all__ = ["ResidualGain", "residual_mode_gains"]
 
@@ -137,14 +137,9 @@ def residual_mode_gains(plant, modes, dt_s: float, *, delay_periods: float = 0.0
             arr.setflags(write=False)
         return ResidualGain(modes=idx, peak_gain=empty, total=0.0, spectral_radius=empty, rho=rho,
                             dt_s=float(dt_s), delay_periods=float(delay_periods))
-    sel = np.concatenate([idx, N + idx])
-    sub_A = uncoupled[np.ix_(sel, sel)]
-    k = idx.size
-    Phi, G0, G1, d = delayed_zoh(sub_A, np.eye(2 * k)[:, k:], dt_s, delay_periods)   # per unit modal force
-    a, b = np.diag(Phi[:k, :k]), np.diag(Phi[:k, k:])
-    c, e = np.diag(Phi[k:, :k]), np.diag(Phi[k:, k:])
-    g0 = np.stack([np.diag(G0[:k]), np.diag(G0[k:])], axis=1)      # (k, 2): gamma0 of each mode
-    g1 = np.stack([np.diag(G1[:k]), np.diag(G1[k:])], axis=1)
+    Phi, g0, g1, d = modal_block_zoh(-uncoupled[N + idx, idx], -uncoupled[N + idx, N + idx], dt_s,
+                                     delay_periods=delay_periods)     # per unit modal force
+    a, b, c, e = Phi[:, 0, 0], Phi[:, 0, 1], Phi[:, 1, 0], Phi[:, 1, 1]
     trace, det = a + e, a * e - b * c
     disc = trace * trace - 4.0 * det
     root = np.sqrt(np.abs(disc))

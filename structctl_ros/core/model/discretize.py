@@ -22,6 +22,7 @@ from .statespace import StateSpaceBase, StateSpaceModel, dynamics_fields
 
 __all__ = ["DiscreteStateSpace", "discretize_zoh", "transition_matrix", "zoh_matrices", "delayed_zoh",
            "split_delay", "discretize_noise_van_loan", "modal_damping_is_diagonal", "uncoupled_modal_dynamics",
+           "modal_block_zoh",
            "MODAL_COUPLING_RTOL"]
 
 #: relative tolerance for "the modes are uncoupled": largest off-diagonal entry of the modal
@@ -223,13 +224,50 @@ def _uncoupled_pairs(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return -uncoupled[r + idx, idx], -uncoupled[r + idx, r + idx]
 
 
+def _mode_exponentials(stiff: np.ndarray, damp: np.ndarray, dt: float) -> np.ndarray:
+    """(r, 3, 3) exponentials ``expm([[0, 1, 0], [-stiff, -damp, 1], [0, 0, 0]] dt)``, batched:
+    the ZOH of each mode (``[:, :2, :2]``) and its response to a unit force (``[:, :2, 2]``)."""
+    blocks = np.zeros((stiff.size, 3, 3))
+    blocks[:, 0, 1] = 1.0
+    blocks[:, 1, 0] = -stiff
+    blocks[:, 1, 1] = -damp
+    blocks[:, 1, 2] = 1.0
+    return scipy.linalg.expm(blocks * dt)
+
+
+def modal_block_zoh(stiffness, damping, dt_s: float, *,
+                    delay_periods: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """:func:`delayed_zoh` of uncoupled modes ``eta'' + damping eta' + stiffness eta = f``, mode by
+    mode: ``[eta_k+1; eta'_k+1] = Phi [eta_k; eta'_k] + gamma0 f_{k-d} + gamma1 f_{k-d-1}``.
+
+    Parameters
+    ----------
+    stiffness, damping : (r,) the modal ``omega^2`` and ``2 zeta omega``
+    dt_s : sample period (s); delay_periods : ``d + tau >= 0``
+
+    Returns
+    -------
+    Phi : (r, 2, 2); gamma0, gamma1 : (r, 2) per unit modal force; d : int
+    """
+    stiff = np.asarray(stiffness, dtype=float).ravel()
+    damp = np.asarray(damping, dtype=float).ravel()
+    dt = _check_dt(dt_s)
+    d, tau = split_delay(delay_periods)
+    late = _mode_exponentials(stiff, damp, (1.0 - tau) * dt)
+    if tau == 0.0:
+        return late[:, :2, :2], late[:, :2, 2], np.zeros((stiff.size, 2)), d
+    early = _mode_exponentials(stiff, damp, tau * dt)
+    Phi_late = late[:, :2, :2]
+    return (Phi_late @ early[:, :2, :2], late[:, :2, 2],
+            np.einsum("kij,kj->ki", Phi_late, early[:, :2, 2]), d)
+
+
 def _pairwise_zoh(stiff: np.ndarray, damp: np.ndarray, inputs: np.ndarray,
                   dt: float) -> tuple[np.ndarray, np.ndarray]:
     """ZOH of uncoupled modes ``eta_i'' + damp_i eta_i' + stiff_i eta_i = inputs_i . u``.
 
-    r stacked 3x3 exponentials ``[[0, 1, 0], [-stiff, -damp, 1], [0, 0, 0]] dt``: mode i's
-    input matrix is ``gamma_i (2,) outer inputs_i`` (its inputs enter the velocity equation
-    only). O(r) for ``[eta; eta']`` states.
+    Mode i's input matrix is ``gamma_i (2,) outer inputs_i`` (its inputs enter the velocity
+    equation only; :func:`_mode_exponentials`). O(r) for ``[eta; eta']`` states.
 
     Returns
     -------
@@ -237,12 +275,7 @@ def _pairwise_zoh(stiff: np.ndarray, damp: np.ndarray, inputs: np.ndarray,
     """
     r = stiff.size
     idx = np.arange(r)
-    blocks = np.zeros((r, 3, 3))
-    blocks[:, 0, 1] = 1.0
-    blocks[:, 1, 0] = -stiff
-    blocks[:, 1, 1] = -damp
-    blocks[:, 1, 2] = 1.0
-    ex = scipy.linalg.expm(blocks * dt)  # (r, 3, 3), batched
+    ex = _mode_exponentials(stiff, damp, dt)
     Ad = np.zeros((2 * r, 2 * r))
     Ad[idx, idx] = ex[:, 0, 0]
     Ad[idx, r + idx] = ex[:, 0, 1]
