@@ -12,6 +12,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from .stamps import NS_PER_S
+from .timing import PeriodicSchedule
 
 GIL_SWITCH_INTERVAL_S = 2e-4  # longest wait of the hot thread for the GIL
 
@@ -44,7 +45,8 @@ class HotLoop:
 
     A periodic tick (``set_periodic``) runs on absolute deadlines ``t0 + j period``: the
     wait set waits until ``spin_margin_ns`` before the deadline, then the thread spins on
-    ``time.monotonic_ns`` to it. A late tick is run at once (no sample is skipped).
+    ``time.monotonic_ns`` to it. A late tick is run at once (no sample is skipped); one later
+    than ``slip_after_s`` re-anchors the deadlines (:class:`~.timing.PeriodicSchedule`).
 
     Every callback and tick runs under :attr:`lock` (re-entrant); executor-side callbacks
     that touch the same state take it too.
@@ -65,8 +67,7 @@ class HotLoop:
         self._running = False
         self.spin_margin_ns = int(spin_margin_ns)
         self.wait_cap_ns = int(wait_cap_ns)
-        self._period_ns = 0
-        self._next_ns = 0
+        self.schedule = PeriodicSchedule(1, 0)
         self._tick: Callable[[], None] | None = None
         self.realtime_priority = 0
         self.cpu_affinity: set[int] = set()
@@ -95,11 +96,14 @@ class HotLoop:
         self.helper.destroy_subscription(sub)
 
     # ---- periodic tick -------------------------------------------------------------
-    def set_periodic(self, period_s: float, tick: Callable[[], None], *, start_ns: int | None = None) -> None:
-        """Call ``tick()`` at ``start_ns + j period_s`` (default: now) on the loop thread."""
+    def set_periodic(self, period_s: float, tick: Callable[[], None], *, start_ns: int | None = None,
+                     slip_after_s: float = 0.0) -> None:
+        """Call ``tick()`` at ``start_ns + j period_s`` (default: now) on the loop thread; a
+        tick more than ``slip_after_s`` late re-anchors those deadlines (0 = never)."""
         with self.lock:
-            self._period_ns = int(round(period_s * NS_PER_S))
-            self._next_ns = time.monotonic_ns() if start_ns is None else int(start_ns)
+            self.schedule = PeriodicSchedule(int(round(period_s * NS_PER_S)),
+                                             time.monotonic_ns() if start_ns is None else int(start_ns),
+                                             slip_after_ns=int(round(slip_after_s * NS_PER_S)))
             self._tick = tick
         self._guard.trigger()
 
@@ -180,7 +184,7 @@ class HotLoop:
         tick = self._tick
         timeout = self.wait_cap_ns
         if tick is not None:
-            timeout = min(timeout, self._next_ns - self.spin_margin_ns - time.monotonic_ns())
+            timeout = min(timeout, self.schedule.next_ns - self.spin_margin_ns - time.monotonic_ns())
         if timeout > 0:
             wait_set.clear_entities()
             for sub, _ in subs:
@@ -200,10 +204,11 @@ class HotLoop:
                             pass
         if tick is not None and self._tick is tick:
             now = time.monotonic_ns()
-            if now >= self._next_ns - self.spin_margin_ns:
-                while now < self._next_ns:
+            schedule = self.schedule
+            if now >= schedule.next_ns - self.spin_margin_ns:
+                while now < schedule.next_ns:
                     now = time.monotonic_ns()
-                self._next_ns += self._period_ns
+                schedule.advance(now)
                 with self.lock:
                     if self._tick is tick:
                         self._call(tick)

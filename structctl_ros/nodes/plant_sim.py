@@ -28,7 +28,12 @@ deadlines, run by the node's hot loop thread (:class:`~.hotloop.HotLoop`: wait f
 until just before the deadline, spin to it, publish from that thread); at each tick the
 latest command received is applied (ZOH). A command older than ``command_timeout_periods``
 samples is replaced by zero force (counted: ``command_timeouts``); a command that did not
-answer the previous sample in time is counted as ``late_commands``.
+answer the previous sample in time is counted as ``late_commands``. A tick more than
+``slip_after_periods`` late means the host did not run the simulator (a stall of the machine,
+not of the controller): the deadlines re-anchor there (``slips``, ``slipped_s``) rather than
+catching up back to back, which would leave the controller no wall time to answer and count
+the host's stall as command timeouts. Simulated time does not care; the controller sees
+whole periods; the wall-clock figures (period max, deadline misses) show the stall.
 
 Every sample stepped at zero force for want of a fresh command -- a command timeout, no
 command authority (safe mode, disarmed, the supervisor's heartbeat lost), a lockstep timeout
@@ -96,6 +101,10 @@ class PlantSim(StructNode):
         ParamSpec("duration_s", 0.0, "run length; 0 = the config's duration (n_steps)", min=0.0),
         ParamSpec("command_timeout_periods", 5, "real time: command older than this many samples -> zero",
                   min=1),
+        ParamSpec("slip_after_periods", 2, "real time: a tick more than this many periods late (the host "
+                  "stalled the simulator) re-anchors the deadlines, so the samples after it keep their "
+                  "whole period for the controller (counted: slips, slipped_s); 0 = always catch up",
+                  min=0),
         ParamSpec("lockstep_timeout_s", 2.0, "lockstep: wall time to wait for a command -> zero force",
                   min=0.0, exclusive_min=True),
         ParamSpec("realtime_factor", 1.0, "real time: wall rate = the config's sample rate * realtime_factor",
@@ -125,6 +134,11 @@ class PlantSim(StructNode):
                               f"(the config's duration is {sc.n_steps * sc.dt_s:g} s)", source="parameter")
         self.n = n
         self.timeout_periods = int(self.p("command_timeout_periods"))
+        self.slip_after_periods = int(self.p("slip_after_periods"))
+        if self.slip_after_periods >= self.timeout_periods:
+            raise ConfigError("slip_after_periods", f"expected 0..{self.timeout_periods - 1} (below "
+                              f"command_timeout_periods, else the catch-up after a stall times the "
+                              f"controller out), got {self.slip_after_periods}", source="parameter")
         self.lockstep = bool(self.p("lockstep"))
         self.lockstep_timeout_ns = int(float(self.p("lockstep_timeout_s")) * NS_PER_S)
         self.tick_period_s = sc.dt_s / float(self.p("realtime_factor"))
@@ -263,7 +277,8 @@ class PlantSim(StructNode):
             self._begin_sample()
         else:
             # absolute deadlines on the hot loop thread (first tick now), not a wall timer
-            self.hot_loop.set_periodic(self.tick_period_s, self._on_tick)
+            self.hot_loop.set_periodic(self.tick_period_s, self._on_tick,
+                                       slip_after_s=self.slip_after_periods * self.tick_period_s)
 
     # ---- one sample ----------------------------------------------------------------
     def _applied_force(self, k: int) -> np.ndarray:
@@ -478,6 +493,8 @@ class PlantSim(StructNode):
             out["foreign_command_sources"] = ", ".join(f"{self.foreign_names.get(g, 'unnamed:' + g[:12])}={n}"
                                                        for g, n in sorted(self.foreign.items()))
         out |= self.timing.as_dict()
+        schedule = self.hot_loop.schedule
+        out["slips"], out["slipped_s"] = schedule.slips, schedule.slipped_ns / NS_PER_S
         out |= self.epoch_latency.summary("epoch_latency_s")
         out["latency_epoch"] = self.latency_epoch
         out["inject_delay_s"] = self.inject_ns / NS_PER_S

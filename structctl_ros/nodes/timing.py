@@ -77,3 +77,42 @@ class LoopTiming:
         out["deadline_misses"] = self.deadline_misses
         out["nominal_period_s"] = self.period_s
         return out
+
+
+class PeriodicSchedule:
+    """Absolute deadlines ``start_ns + j period_ns`` of a periodic tick, with a slip rule.
+
+    A tick that runs late is run at once and the next deadline stays on the grid (no sample
+    skipped): a short lateness is caught up. A tick more than ``slip_after_ns`` late (the host
+    did not run the loop: a stall, not jitter) re-anchors the grid at that tick instead, so
+    the ticks after it keep their whole period rather than following each other back to back;
+    ``slips`` counts those and ``slipped_ns`` sums the wall time the grid moved.
+
+    Parameters
+    ----------
+    period_ns : int
+        Tick period (> 0).
+    start_ns : int
+        Deadline of the first tick (``time.monotonic_ns`` clock).
+    slip_after_ns : int
+        Lateness beyond which the grid re-anchors; 0 = never (always catch up).
+    """
+
+    def __init__(self, period_ns: int, start_ns: int, *, slip_after_ns: int = 0) -> None:
+        self.period_ns = int(period_ns)
+        self.next_ns = int(start_ns)
+        self.slip_after_ns = int(slip_after_ns)
+        self.slips = 0
+        self.slipped_ns = 0
+
+    def advance(self, now_ns: int) -> int:
+        """The tick due at :attr:`next_ns` runs at ``now_ns``: set the next deadline and
+        return this tick's lateness (ns, >= 0)."""
+        late = max(0, int(now_ns) - self.next_ns)
+        if self.slip_after_ns and late > self.slip_after_ns:
+            self.slips += 1
+            self.slipped_ns += late
+            self.next_ns = int(now_ns) + self.period_ns
+        else:
+            self.next_ns += self.period_ns
+        return late

@@ -187,6 +187,7 @@ def summarize(scenario, design, law: str, run_dir: Path, nodes: list[str], n_ste
         parts["criteria"] = trace_criteria(scenario, trace).as_dict()
     timing: dict[str, Any] = {k: finite_or_none(plant.get(k)) for k in TIMING_KEYS}
     timing["deadline_misses"] = plant.get("deadline_misses")
+    timing["slips"], timing["slipped_s"] = plant.get("slips"), finite_or_none(plant.get("slipped_s"))
     for node in ("controller", "estimator"):
         s = (stats.get(node) or {}).get("stats", {})
         if s:
@@ -349,7 +350,9 @@ def format_summary(s: RunSummary) -> str:
     lines.append(f"  latency p50 {ms(t['latency_s_p50'])}, p99 {ms(t['latency_s_p99'])}, "
                  f"max {ms(t['latency_s_max'])}; period mean {ms(t['period_s_mean'])}, "
                  f"std {ms(t['period_s_std'])}, max {ms(t['period_s_max'])}; "
-                 f"deadline misses {t['deadline_misses']}")
+                 f"deadline misses {t['deadline_misses']}"
+                 + (f"; simulator slipped {t['slips']}x, {ms(t['slipped_s'])} (the host stalled it)"
+                    if t.get("slips") else ""))
     lines.append(f"  safety {dict(s.safety)}")
     lines.append(f"  dropped {dict(s.dropped)}")
     sup = s.supervisor
