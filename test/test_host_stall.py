@@ -84,28 +84,20 @@ def _stall_plant(drill: Drill) -> dict:
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_a_host_stall_of_the_simulator_times_no_command_out(tmp_path, ros_domain):
-    drill = _drill(tmp_path, 2)
+@pytest.mark.parametrize("slip_after_periods", [2, 0], ids=["slip", "catch_up"])
+def test_a_host_stall_of_the_simulator(tmp_path, ros_domain, slip_after_periods):
+    drill = _drill(tmp_path, slip_after_periods)
     try:
         fig = _stall_plant(drill)
     finally:
         drill.close()
-    print(f"\nhost stall, slip after 2 periods: {fig}")
-    assert fig["slips_after"] > fig["slips_before"], fig
-    # the grid moved by the stop (less the slip threshold it waited before slipping)
-    assert fig["slipped_s"] >= fig["stopped_s"] - 2 * (2 + 1) * WALL_PERIOD_S, fig
-    assert fig["timeouts_after"] == fig["timeouts_before"], fig
-
-
-@pytest.mark.ros
-@pytest.mark.slow
-def test_catching_up_after_the_same_stall_times_the_controller_out(tmp_path, ros_domain):
-    drill = _drill(tmp_path, 0)
-    try:
-        fig = _stall_plant(drill)
-    finally:
-        drill.close()
-    print(f"\nhost stall, always catching up: {fig}")
-    assert fig["slips_after"] == 0, fig
-    # overdue ticks back to back, no command taken between them: ages 1, 2, ... past the timeout
-    assert fig["timeouts_after"] - fig["timeouts_before"] >= 1, fig
+    print(f"\nhost stall, slip_after_periods {slip_after_periods}: {fig}")
+    timeouts = fig["timeouts_after"] - fig["timeouts_before"]
+    if slip_after_periods:
+        assert fig["slips_after"] > fig["slips_before"], fig
+        # the grid moved by the stop (less the slip threshold it waited before slipping)
+        assert fig["slipped_s"] >= fig["stopped_s"] - 2 * (slip_after_periods + 1) * WALL_PERIOD_S, fig
+        assert timeouts == 0, fig   # no command timed out
+    else:
+        # overdue ticks back to back, no command taken between them: ages 1, 2, ... past the timeout
+        assert fig["slips_after"] == 0 and timeouts >= 1, fig
