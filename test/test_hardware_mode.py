@@ -467,6 +467,7 @@ def test_two_suites_in_two_namespaces_with_their_rigs(bench, hil):
         p1.wait(lambda: rig_k(p1, "bldg1") > k1 and rig_k(p2, "bldg2") > k2, "fresh reports")
         k1, k2 = rig_k(p1, "bldg1"), rig_k(p2, "bldg2")
         p1.wait(lambda: rig_k(p1, "bldg1") >= k1 + 100 and rig_k(p2, "bldg2") >= k2 + 100, "0.5 s more rig time")
+        k2_end = rig_k(p2, "bldg2")
         assert supervisor_status(p1, "bldg1").get("supervisor_state") == "running"
         for ns, probe in probes.items():
             assert probe.trigger(f"/{ns}/supervisor/finish").startswith("ok"), ns
@@ -485,7 +486,10 @@ def test_two_suites_in_two_namespaces_with_their_rigs(bench, hil):
     rows1, rows2 = logs["bldg1"][1], logs["bldg2"][1]
     assert "safe" not in {r["authority"] for r in rows1}                    # bldg2's safe mode is not bldg1's
     k_safe = first_row(rows2, "safe")
-    assert k_safe <= k2 and all(r["authority"] != "armed" for r in rows2 if r["k"] >= k2)
+    # the safe authority reaches rig 2 within the 0.5 s of rig time waited (the supervisor
+    # republishes it every 0.1 s; whether before the rig's next sample after a report is a race:
+    # seen once 49 samples later), and from then on it is never armed again
+    assert k_safe <= k2_end and all(r["authority"] != "armed" for r in rows2 if r["k"] >= k_safe), (k_safe, k2)
     assert_zero_from(rows2, k_safe, min_rows=100)
     after = [r for r in rows1 if k1 <= r["k"] <= k1 + 100]        # rig 1 meanwhile: under its controller
     assert len(after) == 101 and all(r["authority"] == "armed" for r in after)

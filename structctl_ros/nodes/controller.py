@@ -97,6 +97,8 @@ class ControllerNode(StructNode):
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         self.runtime = None   # ControllerRuntime (laws + saturation), set at configure
+        # activated while the plant runs (a restart, a re-arm): answer the newest sample only
+        self.hot_loop.newest_backlog_only = True
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     @property
@@ -322,6 +324,7 @@ class ControllerNode(StructNode):
         out["command_peak_n"] = self.u_peak.tolist()
         out["command_rms_n"] = (np.sqrt(self.u_sum_sq / n) if n else self.u_sum_sq).tolist()
         out |= self.stamp_ref.sequence_stats()
+        out["backlog_skipped"] = self.hot_loop.backlog_skipped
         if self.device_force is not None:
             out |= self.device_force.stats()
         out |= self.timing.as_dict()

@@ -29,11 +29,9 @@ until just before the deadline, spin to it, publish from that thread); at each t
 latest command received is applied (ZOH). A command older than ``command_timeout_periods``
 samples is replaced by zero force (counted: ``command_timeouts``); a command that did not
 answer the previous sample in time is counted as ``late_commands``. A tick more than
-``slip_after_periods`` late means the host did not run the simulator (a stall of the machine,
-not of the controller): the deadlines re-anchor there (``slips``, ``slipped_s``) rather than
-catching up back to back, which would leave the controller no wall time to answer and count
-the host's stall as command timeouts. Simulated time does not care; the controller sees
-whole periods; the wall-clock figures (period max, deadline misses) show the stall.
+``slip_after_periods`` late (the host stalled the simulator) re-anchors the deadlines
+(``slips``, ``slipped_s``): overdue ticks back to back would give the controller no wall time
+and count the host's stall as command timeouts.
 
 Every sample stepped at zero force for want of a fresh command -- a command timeout, no
 command authority (safe mode, disarmed, the supervisor's heartbeat lost), a lockstep timeout
@@ -101,10 +99,8 @@ class PlantSim(StructNode):
         ParamSpec("duration_s", 0.0, "run length; 0 = the config's duration (n_steps)", min=0.0),
         ParamSpec("command_timeout_periods", 5, "real time: command older than this many samples -> zero",
                   min=1),
-        ParamSpec("slip_after_periods", 2, "real time: a tick more than this many periods late (the host "
-                  "stalled the simulator) re-anchors the deadlines, so the samples after it keep their "
-                  "whole period for the controller (counted: slips, slipped_s); 0 = always catch up",
-                  min=0),
+        ParamSpec("slip_after_periods", 2, "real time: a tick later than this many periods re-anchors "
+                  "the deadlines (slips, slipped_s); 0 = always catch up", min=0),
         ParamSpec("lockstep_timeout_s", 2.0, "lockstep: wall time to wait for a command -> zero force",
                   min=0.0, exclusive_min=True),
         ParamSpec("realtime_factor", 1.0, "real time: wall rate = the config's sample rate * realtime_factor",
