@@ -258,3 +258,41 @@ def build_state_names(designs):
     from structctl_ros.core.control.artifact import load_design
 
     return load_design(designs["good"]).state_names
+
+
+def test_activated_over_a_queue_the_controller_answers_its_newest_sample_only(procs, client, designs):
+    """Estimates queued while the controller was configured but inactive (a restart while
+    the plant runs): every one is checked (the hostile one counted), only the newest
+    accepted is answered, the others are counted as ``backlog_skipped``."""
+    from sensor_msgs.msg import JointState
+
+    from structctl_ros.nodes.qos import sensor_qos
+    from structctl_ros.nodes.stamps import set_stamp, stamp_to_ns
+
+    commands: list[int] = []
+    client.node.create_subscription(JointState, "command", lambda m: commands.append(
+        stamp_to_ns(m.header.stamp)), sensor_qos())
+    pub = client.node.create_publisher(JointState, "estimate", sensor_qos())
+    procs.node("controller", _params(designs, law="lqr"))
+    assert client.change_state("controller", "configure")   # the call waits for the service
+    _wait_matched(client, pub)
+    names = list(build_state_names(designs))
+    for k in range(1, 6):
+        msg = JointState(name=names, position=[1e-3 * k] * len(names))
+        set_stamp(msg.header.stamp, k * 1_000_000)
+        pub.publish(msg)
+        if k == 3:   # one hostile message inside the queue
+            bad = JointState(name=names, position=[float("nan")] * len(names))
+            set_stamp(bad.header.stamp, 3_500_000)
+            pub.publish(bad)
+    assert pub.wait_for_all_acked(), "the controller did not receive the queued estimates"
+    assert client.change_state("controller", "activate")
+    assert client.spin_until(lambda: len(commands) >= 1)
+
+    def counted() -> bool:
+        v = client.diag_values("controller")
+        return v.get("backlog_skipped") == "4" and v.get("dropped_non_finite") == "1"
+
+    assert client.spin_until(counted), client.diag_values("controller")
+    assert client.diag_values("controller")["commands"] == "1"
+    assert commands == [5_000_000]

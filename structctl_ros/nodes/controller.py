@@ -98,7 +98,7 @@ class ControllerNode(StructNode):
         super().__init__(**kwargs)
         self.runtime = None   # ControllerRuntime (laws + saturation), set at configure
         # activated while the plant runs (a restart, a re-arm): answer the newest sample only
-        self.hot_loop.newest_backlog_only = True
+        self.hot_loop.backlog_done = self._answer_backlog
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     @property
@@ -170,7 +170,9 @@ class ControllerNode(StructNode):
             dec.reset()
         self.last_answered = -1
         self.last_local_ns = -1
-        self.counts = {"commands": 0, "update_failures": 0, "law_switches": 0, "reference_updates": 0}
+        self.counts = {"commands": 0, "update_failures": 0, "law_switches": 0, "reference_updates": 0,
+                       "backlog_skipped": 0}
+        self.backlog_pending: tuple | None = None
         self.u_peak = np.zeros(len(self.zero_u))
         self.u_sum_sq = np.zeros(len(self.zero_u))
 
@@ -270,11 +272,21 @@ class ControllerNode(StructNode):
             self._switch()
         if kind != self.runtime.law.signal or stamp <= self.last_answered:
             return
+        if self.hot_loop.in_backlog:   # queued while inactive: only the newest is answered
+            self.counts["backlog_skipped"] += self.backlog_pending is not None
+            self.backlog_pending = (stamp, signal.copy(), kind)
+            return
         self.timing.tick(time.monotonic_ns())
         self.last_answered = stamp
         if self.device_force is not None and not self.device_force.ready(stamp, signal):
             return   # answered when the device force of this sample arrives
         self._command(stamp, signal)
+
+    def _answer_backlog(self) -> None:
+        """After the queued samples were checked: answer the newest accepted one."""
+        pending, self.backlog_pending = self.backlog_pending, None
+        if pending is not None and self.active:
+            self._on_sample(*pending)
 
     def _switch(self) -> None:
         old = self.runtime.law.name
@@ -324,7 +336,6 @@ class ControllerNode(StructNode):
         out["command_peak_n"] = self.u_peak.tolist()
         out["command_rms_n"] = (np.sqrt(self.u_sum_sq / n) if n else self.u_sum_sq).tolist()
         out |= self.stamp_ref.sequence_stats()
-        out["backlog_skipped"] = self.hot_loop.backlog_skipped
         if self.device_force is not None:
             out |= self.device_force.stats()
         out |= self.timing.as_dict()

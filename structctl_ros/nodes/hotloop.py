@@ -51,11 +51,12 @@ class HotLoop:
     Every callback and tick runs under :attr:`lock` (re-entrant); executor-side callbacks
     that touch the same state take it too.
 
-    ``newest_backlog_only``: at :meth:`start`, of the messages each subscription queued while
-    the loop was stopped (the node configured but not yet active, or deactivated) only the
-    newest is delivered; the others are counted in :attr:`backlog_skipped`. A controller
-    (re)activated while the plant runs must not answer a reliable queue of samples the plant
-    has long passed: every such command arrives hundreds of milliseconds late.
+    ``backlog_done``: when set, the messages the subscriptions queued while the loop was
+    stopped (the node configured but not yet active, or deactivated) are delivered first, at
+    :meth:`start`, with :attr:`in_backlog` true, and then ``backlog_done()`` is called: a
+    controller (re)activated while the plant runs checks and counts every queued sample but
+    answers only the newest it accepted, not a reliable queue of samples the plant has long
+    passed (each such command would arrive hundreds of milliseconds late).
     """
 
     def __init__(self, node, *, spin_margin_ns: int = 50_000, wait_cap_ns: int = 50_000_000) -> None:
@@ -79,8 +80,8 @@ class HotLoop:
         self.cpu_affinity: set[int] = set()
         self.priority_error: str | None = None
         self.callback_errors = 0
-        self.newest_backlog_only = False
-        self.backlog_skipped = 0
+        self.backlog_done: Callable[[], None] | None = None
+        self.in_backlog = False
 
     # ---- entities ------------------------------------------------------------------
     def subscribe(self, msg_type, topic: str, callback, qos, *, raw: bool = False, with_info: bool = False):
@@ -181,8 +182,8 @@ class HotLoop:
         ctx = self.node.context
         try:
             with ctx.handle:
-                if self.newest_backlog_only:
-                    self._deliver_newest(subs)
+                if self.backlog_done is not None:
+                    self._deliver_backlog(subs)
                 wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, ctx.handle)
                 while self._running and ctx.ok():
                     self._wait(wait_set, subs)
@@ -223,20 +224,17 @@ class HotLoop:
                     if self._tick is tick:
                         self._call(tick)
 
-    def _deliver_newest(self, subs) -> None:
-        """Take every queued message of each subscription; deliver only the newest."""
-        for sub, callback in subs:
-            newest = None
-            while True:
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                if taken is None:
-                    break
-                self.backlog_skipped += newest is not None
-                newest = taken
-            if newest is not None:
-                with self.lock:
-                    self._call(callback, *(newest if id(sub) in self._with_info else newest[:1]))
+    def _deliver_backlog(self, subs) -> None:
+        """Every queued message with :attr:`in_backlog` set, then ``backlog_done()``."""
+        with self.lock:
+            self.in_backlog = True
+            try:
+                for sub, callback in subs:
+                    while self._take(sub, callback):
+                        pass
+            finally:
+                self.in_backlog = False
+            self._call(self.backlog_done)
 
     def _take(self, sub, callback) -> bool:
         with sub.handle:
