@@ -80,8 +80,9 @@ def test_lockstep_live_loop_equals_the_offline_loop_with_its_delay(procs, tmp_pa
     from structctl_ros.core.control.artifact import load_design
     from structctl_ros.core.scenario import load_scenario
     from structctl_ros.core.sim.closed_loop import simulate_closed_loop
+    from structctl_ros.bag.reader import BagReader
+    from structctl_ros.nodes.stamps import stamp_to_ns
     from structctl_ros.suite.processes import load_trace
-    from structctl_ros.suite.probe import Probe
 
     if case == "amd_building":
         config, duration = AMD, 1.0
@@ -90,18 +91,16 @@ def test_lockstep_live_loop_equals_the_offline_loop_with_its_delay(procs, tmp_pa
         config, duration = _small_building(tmp_path, float(delay), estimator), 1.0
     scenario = load_scenario(config)
     assert scenario.delay_periods > 0
-    probe = Probe("certificate_probe", dt_s=scenario.dt_s)   # hears what the plant applies
-    probe.record({"applied": "effort"}, depth=5000)
-    try:
-        run_dir = tmp_path / "run"
-        code, out = run_cli(["run", str(config), "--lockstep", "--duration", str(duration), "--run-dir",
-                             str(run_dir), "--json"], procs)
-        assert out, (procs.log_dir / "structctl.err").read_text()
-        summary = json.loads(out)
-        assert summary["healthy"] and code == 0, summary["problems"]
-        applied = {stamp: np.array(u) for _, stamp, u in list(probe.samples["applied"])}
-    finally:
-        probe.close()
+    run_dir, bag = tmp_path / "run", tmp_path / "bag"
+    # what the plant applies, from the bag: its recorder is a reader the run waits for (a probe
+    # beside the run is not, and heard none of a lockstep second on a loaded machine)
+    code, out = run_cli(["run", str(config), "--lockstep", "--duration", str(duration), "--run-dir",
+                         str(run_dir), "--bag", str(bag), "--json"], procs)
+    assert out, (procs.log_dir / "structctl.err").read_text()
+    summary = json.loads(out)
+    assert summary["healthy"] and code == 0, summary["problems"]
+    applied = {stamp_to_ns(m.header.stamp): np.array(m.effort)
+               for _, m in BagReader(bag).decoded(topics=["/applied"])}
     design = load_design(run_dir / "design.json")
     n = int(round(duration / scenario.dt_s))
     ref = simulate_closed_loop(scenario, design, n_steps=n, delay_periods=scenario.delay_periods)
@@ -119,11 +118,9 @@ def test_lockstep_live_loop_equals_the_offline_loop_with_its_delay(procs, tmp_pa
     # effect then (u_{k-d-1}, d whole periods of the delay), through the actuators' dynamics
     d = int(np.floor(scenario.delay_periods))
     act = scenario.actuated
-    assert len(applied) > n // 2, len(applied)
+    assert len(applied) == n, len(applied)
     for k in range(n):
         stamp = int(round(k * scenario.dt_s * 1e9))
-        if stamp not in applied:
-            continue
         u = trace["u"][k - d - 1] if k - d - 1 >= 0 else np.zeros(trace["u"].shape[1])
         force = u if act is None else act.force_state @ trace["x"][k] + act.force_input @ u
         np.testing.assert_allclose(applied[stamp], force, rtol=1e-12, atol=1e-9 * np.max(np.abs(ref.u)))
