@@ -363,10 +363,13 @@ def test_imperfect_rig_is_controlled_and_every_lost_or_late_sample_counted(bench
     roof = np.array([r["y_q2"] for r in rows[:sc.n_steps]])
     assert len(roof) == sc.n_steps and all(r["authority"] == "armed" for r in rows[:sc.n_steps])
     assert_roof_near_ideal(roof, ideal, free.peak_abs[1], free.rms[1], factor=RESPONSE_FACTOR)
-    # the loop was closed, and every sample the rig held at zero for want of a fresh command is
-    # counted (how many a loaded machine answers in time is a timing figure: 646 of 1000 once)
-    zero_rows = sum(1 for r in rows[:sc.n_steps] if r["u_u1"] == 0.0)
-    assert zero_rows < sc.n_steps and zero_rows <= stats["samples_zero_force"], (zero_rows, stats)
+    # the loop was closed, and once it was, every sample the rig held at zero for want of a fresh
+    # command is counted (the first command, from the zero initial estimate, is an exact zero;
+    # how many samples a loaded machine answers in time is a timing figure: 646 of 1000 once)
+    u1 = np.array([r["u_u1"] for r in rows[:sc.n_steps]])
+    assert np.any(u1 != 0.0)
+    zero_after = int(np.count_nonzero(u1[int(np.argmax(u1 != 0.0)):] == 0.0))
+    assert zero_after <= stats["samples_zero_force"], (zero_after, stats)
 
     # every lost and every late sample is counted, in the window each receiver saw
     assert stats["dropped"] > 0 and stats["reordered"] > 0
