@@ -217,11 +217,17 @@ def test_killing_the_supervisor_shuts_the_launch_down(env, tmp_path):
 @pytest.mark.slow
 def test_node_list_shows_each_suite_node_once(env, tmp_path):
     log = tmp_path / "launch.log"
-    proc = start_ros2(env, log, *LAUNCH, "duration:=20", f"run_dir:={tmp_path / 'run'}")   # real time
+    # real time, long enough for every listing below (the launch is stopped after them)
+    proc = start_ros2(env, log, *LAUNCH, "duration:=120", f"run_dir:={tmp_path / 'run'}")
     try:
         _wait_for_line(proc, log, r"\[supervisor\]: state running")
-        listed = run_ros2(env, "node", "list", "--no-daemon", "--spin-time", "3")
-        assert proc.poll() is None, "launch ended while the nodes were listed"
+        # a listing spins for a fixed time: on a loaded machine one node's discovery can take
+        # longer, so list again until every suite node has been discovered (or 20 attempts)
+        for _ in range(20):
+            listed = run_ros2(env, "node", "list", "--no-daemon", "--spin-time", "3")
+            assert proc.poll() is None, "launch ended while the nodes were listed"
+            if listed.returncode != 0 or all(f"/{n}" in listed.stdout.split() for n in SUITE):
+                break
     finally:
         stop(proc)
     assert listed.returncode == 0, listed.stderr
