@@ -217,13 +217,13 @@ def test_killing_the_supervisor_shuts_the_launch_down(env, tmp_path):
 @pytest.mark.slow
 def test_node_list_shows_each_suite_node_once(env, tmp_path):
     log = tmp_path / "launch.log"
-    # real time, long enough for every listing below (the launch is stopped after them)
-    proc = start_ros2(env, log, *LAUNCH, "duration:=120", f"run_dir:={tmp_path / 'run'}")
+    # real time, the config's whole 30 s: room for the listings below (stopped after them)
+    proc = start_ros2(env, log, *LAUNCH, "duration:=30", f"run_dir:={tmp_path / 'run'}")
     try:
         _wait_for_line(proc, log, r"\[supervisor\]: state running")
         # a listing spins for a fixed time: on a loaded machine one node's discovery can take
-        # longer, so list again until every suite node has been discovered (or 20 attempts)
-        for _ in range(20):
+        # longer, so list again until every suite node has been discovered
+        for _ in range(8):
             listed = run_ros2(env, "node", "list", "--no-daemon", "--spin-time", "3")
             assert proc.poll() is None, "launch ended while the nodes were listed"
             if listed.returncode != 0 or all(f"/{n}" in listed.stdout.split() for n in SUITE):
